@@ -1,0 +1,288 @@
+"""ADS-B surveillance: the report model, and recorded tracks in OpenSky/traffic CSV form.
+
+Report model (MODELS §4): reports at `rate_hz`, position noise from the NACp category
+(a 95 % horizontal bound, EPU, turned into a per-axis σ), velocity noise from NACv,
+latency, bursty dropouts (a two-state Gilbert channel) and optional outliers.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass, field
+from datetime import datetime
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# DO-260B: NACp -> 95 % horizontal position bound (EPU), m.
+NACP_EPU_M = {1: 18520.0, 2: 7408.0, 3: 3704.0, 4: 1852.0, 5: 926.0, 6: 555.6, 7: 185.2, 8: 92.6, 9: 30.0, 10: 10.0, 11: 3.0}
+# NACp 10 and 11 also bound the vertical error (VEPU, 95 %), m.
+NACP_VEPU_M = {10: 15.0, 11: 4.0}
+# DO-260B: NACv -> 95 % horizontal velocity error, m/s, and vertical, m/s (50, 15, 5, 1.5 ft/s).
+NACV_HORIZONTAL_MS = {1: 10.0, 2: 3.0, 3: 1.0, 4: 0.3}
+NACV_VERTICAL_MS = {1: 15.24, 2: 4.572, 3: 1.524, 4: 0.4572}
+# A 95 % radius of a circular 2-D Gaussian is sqrt(-2 ln 0.05) σ = 2.4477 σ; 1-D: 1.96 σ.
+R95_2D = math.sqrt(-2.0 * math.log(0.05))
+R95_1D = 1.959963984540054
+
+FT = 0.3048
+KT = 1852.0 / 3600.0
+
+
+@dataclass(frozen=True)
+class AdsbConfig:
+    """Static report-model settings.
+
+    rate_hz: report rate; nacp / nacv: accuracy categories; vertical_epu_m: 95 % vertical
+    bound when NACp < 10 gives none (GVA 2 = 45 m); latency_s: age of each report;
+    dropout_rate: long-run fraction of reports lost; burst_length_s: mean length of a
+    loss burst (the minimum, 1 / (1 - dropout_rate) reports, is i.i.d. loss);
+    outlier_prob, outlier_scale: chance of a gross position error and its σ multiple.
+    """
+
+    rate_hz: float = 1.0
+    nacp: int = 9
+    nacv: int = 2
+    vertical_epu_m: float = 45.0
+    latency_s: float = 0.0
+    dropout_rate: float = 0.05
+    burst_length_s: float = 3.0
+    outlier_prob: float = 0.0
+    outlier_scale: float = 10.0
+
+    def __post_init__(self):
+        if self.nacp not in NACP_EPU_M:
+            raise ValueError(f"adsb.nacp: must be an integer 1..11, got {self.nacp!r}")
+        if self.nacv not in NACV_HORIZONTAL_MS:
+            raise ValueError(f"adsb.nacv: must be an integer 1..4, got {self.nacv!r}")
+        if not self.rate_hz > 0:
+            raise ValueError(f"adsb.rate_hz: must be > 0, got {self.rate_hz}")
+        if not 0 <= self.dropout_rate < 1:
+            raise ValueError(f"adsb.dropout_rate: must lie in [0, 1), got {self.dropout_rate}")
+        if not 0 <= self.outlier_prob <= 1:
+            raise ValueError(f"adsb.outlier_prob: must lie in [0, 1], got {self.outlier_prob}")
+        if self.latency_s < 0:
+            raise ValueError(f"adsb.latency_s: must be >= 0, got {self.latency_s}")
+        if not self.vertical_epu_m > 0:
+            raise ValueError(f"adsb.vertical_epu_m: must be > 0, got {self.vertical_epu_m}")
+
+    def pos_sigma(self, dim: int) -> np.ndarray:
+        """(dim,) m per-axis position σ."""
+        h = NACP_EPU_M[self.nacp] / R95_2D
+        v = NACP_VEPU_M.get(self.nacp, self.vertical_epu_m) / R95_1D
+        return np.array([h, h, v][:dim])
+
+    def vel_sigma(self, dim: int) -> np.ndarray:
+        """(dim,) m/s per-axis velocity σ."""
+        h = NACV_HORIZONTAL_MS[self.nacv] / R95_2D
+        v = NACV_VERTICAL_MS[self.nacv] / R95_1D
+        return np.array([h, h, v][:dim])
+
+    def period_steps(self, dt: float) -> int:
+        """Steps between reports; the rate must divide the step rate."""
+        period = 1.0 / (self.rate_hz * dt)
+        if period < 1 - 1e-9 or abs(period - round(period)) > 1e-6:
+            raise ValueError(
+                f"adsb.rate_hz: 1 / (rate_hz · dt) must be a whole number of steps, got {period:g} (dt = {dt:g} s)"
+            )
+        return int(round(period))
+
+    def channel(self, dt: float) -> tuple[float, float]:
+        """Gilbert channel (p good->lost, p lost->good) per report."""
+        if self.dropout_rate == 0:
+            return 0.0, 1.0
+        reports_per_burst = self.burst_length_s * self.rate_hz
+        min_burst = 1.0 / (1.0 - self.dropout_rate)
+        if reports_per_burst < min_burst - 1e-9:
+            raise ValueError(
+                f"adsb.burst_length_s: must be >= {min_burst / self.rate_hz:g} s for dropout_rate "
+                f"{self.dropout_rate:g}, got {self.burst_length_s:g}"
+            )
+        p_recover = 1.0 / reports_per_burst
+        p_lose = p_recover * self.dropout_rate / (1.0 - self.dropout_rate)
+        return p_lose, p_recover
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Reports:
+    """ADS-B reports on the step grid; steps without a report have received = False.
+
+    pos: (..., T+1, d) m reported position; vel: (..., T+1, d) m/s reported velocity;
+    received: (..., T+1) bool.
+    """
+
+    pos: jax.Array
+    vel: jax.Array
+    received: jax.Array
+
+
+def sample_reports(key, cfg: AdsbConfig, dt: float, truth: jax.Array) -> Reports:
+    """Reports of ONE intruder from its true track `truth` (T+1, 2d) [p m, v m/s]."""
+    n, two_d = truth.shape
+    dim = two_d // 2
+    period = cfg.period_steps(dt)
+    p_lose, p_recover = cfg.channel(dt)
+    k_phase, k_chan, k_init, k_pos, k_vel, k_out, k_outn = jax.random.split(key, 7)
+    phase = jax.random.randint(k_phase, (), 0, period)
+    on_schedule = (jnp.arange(n) - phase) % period == 0
+
+    # The channel advances once per scheduled report, so burst lengths count reports.
+    stationary_lost = p_lose / (p_lose + p_recover)
+    lost0 = jax.random.uniform(k_init) < stationary_lost
+    u = jax.random.uniform(k_chan, (n,))
+
+    def advance(lost, inputs):
+        u_t, scheduled = inputs
+        flip = jnp.where(lost, u_t < p_recover, u_t < p_lose)
+        new = jnp.where(scheduled, lost ^ flip, lost)
+        return new, new
+
+    _, lost = jax.lax.scan(advance, lost0, (u, on_schedule))
+    received = on_schedule & ~lost
+
+    p_true, v_true = truth[:, :dim], truth[:, dim:]
+    sp = jnp.asarray(cfg.pos_sigma(dim), truth.dtype)
+    sv = jnp.asarray(cfg.vel_sigma(dim), truth.dtype)
+    noise = jax.random.normal(k_pos, (n, dim), truth.dtype) * sp
+    outlier = jax.random.uniform(k_out, (n, 1)) < cfg.outlier_prob
+    gross = jax.random.normal(k_outn, (n, dim), truth.dtype) * sp * cfg.outlier_scale
+    pos = p_true - cfg.latency_s * v_true + jnp.where(outlier, gross, noise)
+    vel = v_true + jax.random.normal(k_vel, (n, dim), truth.dtype) * sv
+    return Reports(pos=pos, vel=vel, received=received)
+
+
+# ---------------------------------------------------------------- recorded data
+
+CSV_COLUMNS = ("timestamp", "icao24", "latitude", "longitude", "altitude", "groundspeed", "track", "vertical_rate")
+
+
+@dataclass(frozen=True)
+class RecordedTrack:
+    """One aircraft from a recording, in the local ENU frame.
+
+    time: (n,) s since the recording's first kept row; enu: (n, 3) m; vel: (n, 3) m/s.
+    """
+
+    icao24: str
+    time: np.ndarray
+    enu: np.ndarray
+    vel: np.ndarray
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Tracks read from a CSV, the ENU reference point (deg, deg, m) and what was dropped."""
+
+    tracks: tuple[RecordedTrack, ...]
+    reference: tuple[float, float, float]
+    t0: float
+    rows_read: int
+    dropped: dict = field(default_factory=dict)
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be used at all (missing file, columns or rows)."""
+
+
+def _timestamp(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return datetime.fromisoformat(text.strip()).timestamp()
+
+
+def _row_values(row: dict):
+    """Parsed values of one CSV row, or the reason to drop it."""
+    try:
+        t = _timestamp(row["timestamp"])
+        vals = [float(row[k]) for k in CSV_COLUMNS[2:]]
+    except (ValueError, TypeError):
+        return "unparsable"
+    if not all(math.isfinite(v) for v in [t, *vals]):
+        return "nan"
+    lat, lon, alt_ft, gs_kt, trk, vr = vals
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        return "impossible_position"
+    if not -2000 <= alt_ft <= 80000:
+        return "impossible_altitude"
+    if not (0 <= gs_kt <= 1500 and -360 <= trk <= 360 and abs(vr) <= 20000):
+        return "impossible_velocity"
+    return t, lat, lon, alt_ft, gs_kt, trk, vr
+
+
+def read_recording(path: str | os.PathLike, reference: tuple[float, float, float] | None = None) -> Recording:
+    """Read an OpenSky/traffic CSV and convert it to ENU about `reference` on WGS-84.
+
+    Columns: timestamp (unix s or ISO 8601), icao24, latitude, longitude (deg),
+    altitude (ft), groundspeed (kt), track (deg), vertical_rate (ft/min). Rows with
+    NaN, impossible values or non-increasing time per aircraft are dropped and counted
+    in `Recording.dropped`; a missing file, missing column or no usable row raises
+    RecordingError. The default reference is the first kept row's lat/lon at 0 m.
+    """
+    import pymap3d
+
+    path = os.fspath(path)
+    try:
+        f = open(path, newline="")
+    except OSError as e:
+        raise RecordingError(f"{path}: cannot be read ({e.strerror})") from None
+    with f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None:
+            raise RecordingError(f"{path}: is empty (no header row)")
+        missing = [c for c in CSV_COLUMNS if c not in reader.fieldnames]
+        if missing:
+            raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}")
+        dropped: dict[str, int] = {}
+        rows: dict[str, list] = {}
+        last_time: dict[str, float] = {}
+        n_read = 0
+        for row in reader:
+            n_read += 1
+            parsed = _row_values(row)
+            if isinstance(parsed, str):
+                dropped[parsed] = dropped.get(parsed, 0) + 1
+                continue
+            icao = (row["icao24"] or "").strip().lower()
+            if not icao:
+                dropped["no_icao24"] = dropped.get("no_icao24", 0) + 1
+                continue
+            if icao in last_time and parsed[0] <= last_time[icao]:
+                dropped["non_monotonic_time"] = dropped.get("non_monotonic_time", 0) + 1
+                continue
+            last_time[icao] = parsed[0]
+            rows.setdefault(icao, []).append(parsed)
+    if not rows:
+        raise RecordingError(f"{path}: no usable rows ({n_read} read, dropped {dropped or 'none'})")
+    first = min((r[0] for r in rows.values()), key=lambda r: r[0])
+    if reference is None:
+        reference = (first[1], first[2], 0.0)
+    lat0, lon0, h0 = reference
+    tracks = []
+    for icao, r in rows.items():
+        a = np.asarray(r, dtype=float)
+        e, n, u = pymap3d.geodetic2enu(a[:, 1], a[:, 2], a[:, 3] * FT, lat0, lon0, h0)
+        gs, trk = a[:, 4] * KT, np.radians(a[:, 5])
+        vel = np.stack([gs * np.sin(trk), gs * np.cos(trk), a[:, 6] * FT / 60.0], axis=-1)
+        tracks.append(
+            RecordedTrack(icao, a[:, 0] - first[0], np.stack([e, n, u], axis=-1), vel)
+        )
+    return Recording(tuple(tracks), tuple(reference), float(first[0]), n_read, dropped)
+
+
+def resample(track_: RecordedTrack, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Truth on a time grid by linear interpolation: (n, 6) [enu, vel] and (n,) valid mask.
+
+    Outside the recorded span (or across gaps longer than 30 s) the track is invalid.
+    """
+    t = track_.time
+    cols = [np.interp(times, t, track_.enu[:, k]) for k in range(3)]
+    cols += [np.interp(times, t, track_.vel[:, k]) for k in range(3)]
+    idx = np.clip(np.searchsorted(t, times), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(times), int)
+    gap = (t[idx] - t[idx - 1]) if len(t) > 1 else np.full(len(times), np.inf)
+    valid = (times >= t[0]) & (times <= t[-1]) & (gap <= 30.0)
+    return np.stack(cols, axis=-1), valid
