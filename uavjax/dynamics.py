@@ -17,7 +17,8 @@ import jax.numpy as jnp
 class VehicleLimits:
     """Static limits of a UAV type (quadcopter defaults from MODELS §1, §5).
 
-    mass kg; damping N s/m; speeds m/s; forces N; n_faces: H of the speed and force H-gons.
+    mass kg; damping N s/m; speeds m/s; forces N; n_faces: H of the speed and force H-gons;
+    goal_tolerance m: how close counts as arrived (δ of thesis 3.38).
     """
 
     mass: float = 2.0
@@ -30,6 +31,7 @@ class VehicleLimits:
     fz_min: float = -20.0
     fz_max: float = 20.0
     n_faces: int = 16
+    goal_tolerance: float = 5.0
 
 
 def discretize(dim: int, dt: float, mass: float, damping: float = 0.0):

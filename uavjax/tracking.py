@@ -18,6 +18,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 MODELS = ("cv", "ca")
 
@@ -54,15 +55,29 @@ class TrackerConfig:
         return 2 if self.model == "cv" else 3
 
 
-@jax.tree_util.register_dataclass
+@partial(jax.tree_util.register_dataclass, data_fields=["Q", "R"], meta_fields=["order", "dt"])
 @dataclass(frozen=True)
 class AxisModel:
-    """One axis of the linear-Gaussian model: F (k, k), Q (k, k), H (m, k), R (m, m)."""
+    """One axis of the linear-Gaussian model (leading axis d when stacked over axes).
 
-    F: jax.Array
+    Q: (..., k, k) process noise; R: (..., m, m) report noise; the transition F (k, k)
+    is fixed by `order` and `dt`, and H picks the first m state entries (position, and
+    velocity when reported).
+    """
+
     Q: jax.Array
-    H: jax.Array
     R: jax.Array
+    order: int
+    dt: float
+
+    @property
+    def F(self) -> np.ndarray:
+        return transition(self.order, self.dt, 1.0)[0]
+
+    @property
+    def H(self) -> np.ndarray:
+        m = self.R.shape[-1]
+        return np.eye(m, self.order)
 
 
 @jax.tree_util.register_dataclass
@@ -92,11 +107,11 @@ class Track:
 def transition(order: int, dt: float, q: float):
     """F and Q for one axis: CV with white acceleration, CA with white jerk (Bar-Shalom §6.2)."""
     if order == 2:
-        F = jnp.array([[1.0, dt], [0.0, 1.0]])
-        Q = q * jnp.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     else:
-        F = jnp.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-        Q = q * jnp.array(
+        F = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        Q = q * np.array(
             [
                 [dt**5 / 20, dt**4 / 8, dt**3 / 6],
                 [dt**4 / 8, dt**3 / 3, dt**2 / 2],
@@ -116,19 +131,12 @@ def axis_models(cfg: TrackerConfig, dt: float, pos_sigma, vel_sigma) -> AxisMode
     dim = pos_sigma.shape[0]
     k = cfg.order
     q = jnp.array([cfg.accel_psd_h] * 2 + [cfg.accel_psd_v] * (dim - 2))
-    F, Q1 = transition(k, dt, 1.0)
-    m = 2 if cfg.use_velocity else 1
-    H = jnp.eye(m, k)
+    _, Q1 = transition(k, dt, 1.0)
     if cfg.use_velocity:
         R = jax.vmap(lambda a, b: jnp.diag(jnp.array([a**2, b**2])))(pos_sigma, vel_sigma)
     else:
         R = (pos_sigma**2)[:, None, None]
-    return AxisModel(
-        F=jnp.broadcast_to(F, (dim, k, k)),
-        Q=q[:, None, None] * Q1,
-        H=jnp.broadcast_to(H, (dim, m, k)),
-        R=R,
-    )
+    return AxisModel(Q=q[:, None, None] * jnp.asarray(Q1), R=R, order=k, dt=float(dt))
 
 
 def prior_cov(cfg: TrackerConfig) -> jax.Array:
@@ -137,108 +145,218 @@ def prior_cov(cfg: TrackerConfig) -> jax.Array:
     return jnp.diag(sig**2)
 
 
-# Explicit small products: XLA fuses broadcast-multiply-sum far better than tiny batched dots.
-def _mm(a, b):
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+# The filter works on nested lists of per-track scalars (structure of arrays): every
+# product below is an elementwise op on the whole batch, which XLA fuses into one loop
+# per step, and entries that are structurally zero (Python 0) drop out at trace time.
 
 
-def _mv(a, x):
-    return jnp.sum(a * x[..., None, :], axis=-1)
+def _matmul(a, b):
+    out = []
+    for row in a:
+        out.append([])
+        for j in range(len(b[0])):
+            terms = [r * b[l][j] for l, r in enumerate(row) if not _is_zero(r) and not _is_zero(b[l][j])]
+            out[-1].append(sum(terms[1:], terms[0]) if terms else 0)
+    return out
 
 
-def _t(a):
-    return jnp.swapaxes(a, -1, -2)
+def _is_zero(v):
+    return isinstance(v, (int, float)) and v == 0
 
 
-def _inv(s):
-    """Inverse of a (m, m) SPD innovation covariance, m = 1 or 2, in closed form."""
-    if s.shape[-1] == 1:
-        return 1.0 / s
-    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
-    det = a * d - b * c
-    return jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2) / det[..., None, None]
+def _transpose(a):
+    return [list(col) for col in zip(*a)]
+
+
+def _add(a, b):
+    return [[x + y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
+
+
+def _inverse(s):
+    """Inverse of a 1x1 or 2x2 SPD matrix in closed form."""
+    if len(s) == 1:
+        return [[1.0 / s[0][0]]]
+    det = s[0][0] * s[1][1] - s[0][1] * s[1][0]
+    inv_det = 1.0 / det
+    return [[s[1][1] * inv_det, -s[0][1] * inv_det], [-s[1][0] * inv_det, s[0][0] * inv_det]]
+
+
+def _lists(a, ndim):
+    """Array (..., k[, k]) -> nested lists of (...,) arrays."""
+    if ndim == 1:
+        return [a[..., i] for i in range(a.shape[-1])]
+    return [[a[..., i, j] for j in range(a.shape[-1])] for i in range(a.shape[-2])]
+
+
+def _const(a):
+    """A constant numpy matrix as nested Python floats, exact zeros kept as int 0."""
+    return [[0 if v == 0 else float(v) for v in row] for row in np.asarray(a)]
+
+
+def _predict_cov(F, Q, P):
+    return _add(_matmul(_matmul(F, P), _transpose(F)), Q)
+
+
+def _predict_mean(F, x):
+    return [r[0] for r in _matmul(F, [[v] for v in x])]
+
+
+def _gain_and_update(R, P, received):
+    """Kalman gain K (k, m) of a report, zero where none was received, and the updated
+    covariance (P where none was), with H = the first m state entries and R diagonal.
+
+    In general Joseph's form (I-KH) P (I-KH)' + K R K': it keeps float32 accurate where
+    P - KHP cancels (a prior far wider than the report noise). Only the upper triangle
+    is computed and mirrored, so P stays exactly symmetric."""
+    m, k = len(R), len(P)
+    S = _add([row[:m] for row in P[:m]], R)
+    K = _matmul([row[:m] for row in P], _inverse(S))
+    if m == k:
+        # Every state is reported (CV with velocity): then (I-K)P = KR = (P⁻¹ + R⁻¹)⁻¹
+        # exactly, a product with no cancellation, and far cheaper than Joseph's form.
+        P_new = [[None] * k for _ in range(k)]
+        for i in range(k):
+            for j in range(i, k):
+                P_new[i][j] = P_new[j][i] = jnp.where(received, K[i][j] * R[j][j], P[i][j])
+        return [[jnp.where(received, v, 0.0) for v in row] for row in K], P_new
+    K = [[jnp.where(received, v, 0.0) for v in row] for row in K]
+    IKH = [[(1 if i == j else 0) - (K[i][j] if j < m else 0) for j in range(k)] for i in range(k)]
+    A = _matmul(IKH, P)
+    dot = lambda u, v: sum(a * b for a, b in zip(u, v) if not (_is_zero(a) or _is_zero(b)))
+    P_new = [[None] * k for _ in range(k)]
+    for i in range(k):
+        for j in range(i, k):
+            noise = sum(K[i][l] * R[l][l] * K[j][l] for l in range(m))
+            P_new[i][j] = P_new[j][i] = dot(A[i], IKH[j]) + noise
+    return K, P_new
+
+
+def _diagonal(R):
+    """A diagonal (m, m) array as nested lists whose off-diagonal entries are exact zeros."""
+    return [[R[..., i, i] if i == j else 0 for j in range(R.shape[-1])] for i in range(R.shape[-1])]
 
 
 def predict_step(model: AxisModel, x, P):
     """x (k,), P (k, k) -> prior one step later."""
-    return _mv(model.F, x), _mm(_mm(model.F, P), _t(model.F)) + model.Q
+    F = _const(model.F)
+    xs = _predict_mean(F, _lists(x, 1))
+    Ps = _predict_cov(F, _lists(model.Q, 2), _lists(P, 2))
+    return jnp.stack(xs, -1), jnp.stack([jnp.stack(r, -1) for r in Ps], -2)
 
 
-def update_step(model: AxisModel, x, P, z, received):
-    """Masked Kalman update: returns (x, P) unchanged where `received` is False."""
-    H, R = model.H, model.R
-    PHt = _mm(P, _t(H))
-    S = _mm(H, PHt) + R
-    K = _mm(PHt, _inv(S))
-    x_new = x + _mv(K, z - _mv(H, x))
-    IKH = jnp.eye(x.shape[-1]) - _mm(K, H)
-    P_new = _mm(_mm(IKH, P), _t(IKH)) + _mm(_mm(K, R), _t(K))
-    P_new = 0.5 * (P_new + _t(P_new))
-    return jnp.where(received, x_new, x), jnp.where(received, P_new, P)
+def _stack(nested):
+    """Nested lists of (T, ...) arrays -> one array (T, ..., k[, m])."""
+    if not isinstance(nested[0], list):
+        return jnp.stack(nested, -1)
+    return jnp.stack([jnp.stack(row, -1) for row in nested], -2)
 
 
-def filter_axis(model: AxisModel, x0, P0, z, received):
-    """Kalman filter of one axis of one track.
+def filter_axes(model: AxisModel, x0, P0, z, received, keep_cov: bool = True):
+    """Kalman filter of g axes of one track that share one model, hence one covariance.
 
-    x0 (k,), P0 (k, k): the prior at step 0; z (T, m) reports; received (T,) bool.
-    Step t predicts from t-1 (t >= 1) and then updates with report t if received.
-    Returns means (T, k) and covariances (T, k, k) after each step's update.
+    model: one axis's Q (k, k), R (m, m); x0 (g, ..., k), P0 (..., k, k): the prior one
+    step BEFORE the first report; z: m arrays (T, g, ...), the reported position (and
+    velocity); received (T, ...) bool. Time-major, so every per-track scalar is a
+    contiguous array over the batch. Every step predicts, then updates with its report
+    if received. The covariance recursion does not depend on the data, so x and y (equal
+    noise, the same reports) share it exactly.
+    Returns means (T, g, ..., k) and covariances (T, ..., k, k) after each update (None
+    unless `keep_cov`).
     """
+    F = _const(model.F)
+    Q, R = _lists(model.Q, 2), _diagonal(model.R)
 
     def step(carry, inputs):
-        x, P, first = carry
+        x, P = carry
         z_t, r_t = inputs
-        xp, Pp = predict_step(model, x, P)
-        xp = jnp.where(first, x, xp)
-        Pp = jnp.where(first, P, Pp)
-        x, P = update_step(model, xp, Pp, z_t, r_t)
-        return (x, P, False), (x, P)
+        K, P = _gain_and_update(R, _predict_cov(F, Q, P), r_t)
+        x = _update_mean(_predict_mean(F, x), z_t, K)
+        return (x, P), (x, P if keep_cov else None)
 
-    _, (xs, Ps) = jax.lax.scan(step, (x0, P0, True), (z, received))
-    return xs, Ps
+    _, (x, P) = jax.lax.scan(step, (_lists(x0, 1), _lists(P0, 2)), (z, received))
+    return _stack(x), (_stack(P) if keep_cov else None)
 
 
-def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received) -> Track:
-    """Track ONE intruder from its reports.
+def _update_mean(x, z, K):
+    """x + K (z - H x); K (k, m) per track broadcasts over the g axes."""
+    m = len(K[0])
+    innovation = [z[j] - x[j] for j in range(m)]
+    return [x[i] + sum(K[i][j] * innovation[j] for j in range(m)) for i in range(len(x))]
 
-    pos (T, d) m and vel (T, d) m/s reported; received (T,) bool. The prior is centred
-    on the first received report with zero velocity, and the filter works relative to
-    that origin so float32 keeps millimetres at tens of kilometres.
+
+def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bool = True) -> Track:
+    """Track intruders from their reports; any leading batch shape `...` (none for one).
+
+    pos (..., T, d) m and vel (..., T, d) m/s reported; received (..., T) bool. Without
+    `keep_cov` the covariance history is not written out (Track.cov is None): estimates
+    only, at about twice the speed. The
+    prior, one step before step 0, is centred on each track's first received report with zero velocity, and the
+    filter works relative to that origin so float32 keeps millimetres at tens of
+    kilometres. The filter runs time-major over the whole batch at once (one scan, every
+    product elementwise over the batch); the horizontal axes share one covariance (their
+    models are equal by construction), z has its own.
     """
-    first = jnp.argmax(received)
-    origin = jnp.where(jnp.any(received), pos[first], 0.0)
-    rel = pos - origin
-    z = jnp.stack([rel, vel], axis=-1) if cfg.use_velocity else rel[..., None]  # (T, d, m)
-    dim = pos.shape[-1]
-    x0 = jnp.zeros((dim, cfg.order))
-    P0 = jnp.broadcast_to(prior_cov(cfg), (dim, cfg.order, cfg.order))
-    means, covs = jax.vmap(filter_axis, in_axes=(0, 0, 0, 1, None), out_axes=(1, 1))(
-        model, x0, P0, z, received
-    )
-    means = means.at[..., 0].add(origin)
-    return Track(mean=means, cov=covs, n_reports=jnp.cumsum(received.astype(jnp.int32)))
+    first = jnp.argmax(received, axis=-1)
+    origin = jnp.take_along_axis(pos, first[..., None, None], axis=-2)[..., 0, :]
+    origin = jnp.where(jnp.any(received, axis=-1)[..., None], origin, 0.0)  # (..., d)
+    rel = pos - origin[..., None, :]
+    z = [rel, vel] if cfg.use_velocity else [rel]  # m arrays (..., T, d)
+    # Time-major with the axis next: (T, d, ...), so the batch is the contiguous minor
+    # part of every per-axis scalar and the shared covariance broadcasts along a major axis.
+    nb = received.ndim - 1
+    z = [jnp.moveaxis(zj, (-2, -1), (0, 1)) for zj in z]  # (T, d, ...)
+    r = jnp.moveaxis(received, -1, 0)  # (T, ...)
+    T, dim, k = pos.shape[-2], pos.shape[-1], cfg.order
+    batch = pos.shape[:-2]
+    P0 = jnp.broadcast_to(prior_cov(cfg), batch + (k, k))
+    means, covs = [], []
+    for axes in ([0, 1], [2])[: dim - 1]:
+        group = jax.tree_util.tree_map(lambda a: a[axes[0]], model)
+        x0 = jnp.zeros((len(axes),) + batch + (k,))
+        m, c = filter_axes(group, x0, P0, [zj[:, axes] for zj in z], r, keep_cov)
+        means.append(m)
+        if keep_cov:
+            covs.append(jnp.broadcast_to(c[:, None], (T, len(axes)) + c.shape[1:]))
+    to_batch_major = lambda a: jnp.moveaxis(a, (0, 1), (nb, nb + 1))  # (..., T, d, k[, k])
+    means = to_batch_major(jnp.concatenate(means, axis=1))
+    means = means.at[..., 0].add(origin[..., None, :])
+    covs = to_batch_major(jnp.concatenate(covs, axis=1)) if keep_cov else None
+    return Track(mean=means, cov=covs, n_reports=jnp.cumsum(received.astype(jnp.int32), axis=-1))
 
 
-@partial(jax.jit, static_argnames=("cfg", "chunk"))
-def track_batch(cfg: TrackerConfig, model: AxisModel, pos, vel, received, chunk: int = 256) -> Track:
-    """Track a batch: pos, vel (N, ..., T, d), received (N, ..., T) -> Track (N, ..., T, ...).
+@partial(jax.jit, static_argnames=("cfg", "chunk", "keep_cov"))
+def track_batch(
+    cfg: TrackerConfig, model: AxisModel, pos, vel, received, chunk: int = 512, keep_cov: bool = True
+) -> Track:
+    """Track a large batch: pos, vel (N, ..., T, d), received (N, ..., T) -> Track.
 
-    The leading axis is processed `chunk` tracks at a time (`lax.map` over chunks of a
-    `vmap`), so the filter's working set stays in cache at any batch size.
+    The tracks are flattened and filtered `chunk` at a time (`lax.map`), so everything a
+    chunk touches stays in cache, and the chunks are split over all local devices
+    (`shard_map`; on a CPU, `jax_num_cpu_devices` sets how many cores take part).
     """
-    n = pos.shape[0]
-    lead = pos.shape[1:-2]
-    flat = lambda a, tail: a.reshape((-1,) + a.shape[len(a.shape) - tail :])
-    pos_f, vel_f, rec_f = flat(pos, 2), flat(vel, 2), flat(received, 1)
-    total = pos_f.shape[0]
-    chunk = min(chunk, total)
-    pad = (-total) % chunk
-    padded = [jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) for a in (pos_f, vel_f, rec_f)]
-    chunked = [a.reshape((-1, chunk) + a.shape[1:]) for a in padded]
-    one = jax.vmap(lambda p, v, r: track(cfg, model, p, v, r))
-    out = jax.lax.map(lambda args: one(*args), chunked)
-    unchunk = lambda a: a.reshape((-1,) + a.shape[2:])[:total].reshape((n,) + lead + a.shape[2:])
-    return jax.tree_util.tree_map(unchunk, out)
+    lead = pos.shape[:-2]
+    T, dim = pos.shape[-2:]
+    arrays = (pos.reshape(-1, T, dim), vel.reshape(-1, T, dim), received.reshape(-1, T))
+    total = arrays[0].shape[0]
+    devices = jax.devices()
+    chunk = min(chunk, -(-total // len(devices)))
+    pad = (-total) % (chunk * len(devices))
+    if pad:
+        arrays = [jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) for a in arrays]
+
+    def per_device(*local):
+        chunked = [a.reshape((-1, chunk) + a.shape[1:]) for a in local]
+        out = jax.lax.map(lambda args: track(cfg, model, *args, keep_cov=keep_cov), chunked)
+        return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
+
+    if len(devices) > 1:
+        from jax.sharding import Mesh, PartitionSpec
+
+        mesh = Mesh(np.asarray(devices), ("tracks",))
+        spec = PartitionSpec("tracks")
+        per_device = jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    out = per_device(*arrays)
+    return jax.tree_util.tree_map(lambda a: a[:total].reshape(lead + a.shape[1:]), out)
 
 
 def predict(model: AxisModel, mean, cov, n_steps: int):
@@ -263,6 +381,5 @@ def position_sigma(cov) -> jax.Array:
 
 def lookahead_position(model: AxisModel, track_: Track, steps: int) -> jax.Array:
     """Position predicted `steps` ahead from every filtered estimate: (..., T, d) m."""
-    F = model.F[0]
-    Fn = jnp.linalg.matrix_power(F, steps)
-    return jnp.sum(Fn[0] * track_.mean, axis=-1)
+    row = np.linalg.matrix_power(model.F, steps)[0]
+    return jnp.sum(jnp.asarray(row, track_.mean.dtype) * track_.mean, axis=-1)

@@ -1,0 +1,129 @@
+"""Batched Kalman tracking vs filterpy in a Python loop, on the same ADS-B reports.
+
+10,000 scenarios × 4 intruders × 60 reports, 3-D constant-velocity model fusing position
+and velocity reports (the eval default). Ours: `track_batch` over the whole batch,
+estimates only (`keep_cov=False`) and, reported beside it, with the covariance history
+kept. Reference: `filterpy.kalman.KalmanFilter` with the same F, Q, H, R and prior, one
+filter per track, predict then (if a report arrived) update at every step, storing x.
+filterpy is timed on a subset of scenarios and its rate scaled; both outputs are
+compared on that subset. Last line: ratio=… ours_per_s=… filterpy_per_s=… max_err_m=…
+
+    python -m uavjax.bench.tracking [--scenarios 10000] [--reference 100] [--devices N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", type=int, default=10_000)
+    parser.add_argument("--intruders", type=int, default=4)
+    parser.add_argument("--reports", type=int, default=60)
+    parser.add_argument("--reference", type=int, default=100, help="scenarios run through filterpy")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--devices", type=int, default=os.cpu_count(), help="CPU devices (cores) for ours")
+    parser.add_argument("--chunk", type=int, default=512, help="tracks per chunk in track_batch")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", args.devices)
+    import numpy as np
+    from filterpy.kalman import KalmanFilter
+
+    from uavjax.adsb import AdsbConfig, sample_reports
+    from uavjax.scenario import ScenarioConfig, sample
+    from uavjax.tracking import TrackerConfig, axis_models, prior_cov, track_batch
+
+    n, n_int, T = args.scenarios, args.intruders, args.reports
+    scen_cfg = ScenarioConfig(horizon=T - 1, n_intruders=(n_int, n_int), n_uavs=(1, 1))
+    adsb = AdsbConfig()
+    tracker = TrackerConfig()
+    dim = scen_cfg.dim
+    key = jax.random.key(0)
+    scenarios = sample(key, scen_cfg, n)
+    truth = jax.numpy.swapaxes(scenarios.intruder, 1, 2)  # (n, I, T, 6)
+    keys = jax.random.split(jax.random.key(1), n * n_int).reshape(n, n_int)
+    reports = jax.jit(jax.vmap(jax.vmap(lambda k, x: sample_reports(k, adsb, scen_cfg.dt, x))))(keys, truth)
+    jax.block_until_ready(reports)
+    model = axis_models(tracker, scen_cfg.dt, adsb.pos_sigma(dim), adsb.vel_sigma(dim))
+
+    def ours(keep_cov):
+        out = track_batch(
+            tracker, model, reports.pos, reports.vel, reports.received, chunk=args.chunk, keep_cov=keep_cov
+        )
+        return jax.block_until_ready(out)
+
+    timings = {}
+    for keep_cov in (False, True):
+        t0 = time.perf_counter()
+        ours(keep_cov)
+        compile_s = time.perf_counter() - t0
+        runs = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            est = ours(keep_cov)
+            runs.append(time.perf_counter() - t0)
+        timings[keep_cov] = (min(runs), compile_s)
+        if not keep_cov:
+            estimates = np.asarray(est.mean[..., 0])
+
+    # filterpy: the full 6-state filter, state ordered [x, vx, y, vy, z, vz].
+    pos = np.asarray(reports.pos, np.float64)
+    vel = np.asarray(reports.vel, np.float64)
+    rec = np.asarray(reports.received)
+    k = tracker.order
+    nx = dim * k
+    F = np.zeros((nx, nx))
+    Q = np.zeros((nx, nx))
+    H = np.zeros((2 * dim, nx))
+    R = np.zeros((2 * dim, 2 * dim))
+    P0 = np.zeros((nx, nx))
+    for a in range(dim):
+        s = slice(a * k, (a + 1) * k)
+        F[s, s] = model.F
+        Q[s, s] = np.asarray(model.Q[a])
+        H[2 * a : 2 * a + 2, s] = model.H
+        R[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = np.asarray(model.R[a])
+        P0[s, s] = np.asarray(prior_cov(tracker))
+    m = min(args.reference, n)
+    ref = np.zeros((m, n_int, T, dim))
+    t0 = time.perf_counter()
+    for i in range(m):
+        for j in range(n_int):
+            kf = KalmanFilter(dim_x=nx, dim_z=2 * dim)
+            kf.F, kf.Q, kf.H, kf.R, kf.P = F, Q, H, R, P0.copy()
+            got = rec[i, j]
+            origin = pos[i, j, np.argmax(got)] if got.any() else np.zeros(dim)
+            x = np.zeros(nx)
+            x[0::k] = origin
+            kf.x = x
+            for t in range(T):
+                kf.predict()
+                if got[t]:
+                    kf.update(np.stack([pos[i, j, t], vel[i, j, t]], -1).ravel())
+                ref[i, j, t] = kf.x[0::k]
+    ref_s = time.perf_counter() - t0
+    ref_per_s = m / ref_s
+    max_err = float(np.max(np.abs(estimates[:m] - ref)))
+
+    ours_s, compile_s = timings[False]
+    ours_per_s = n / ours_s
+    cov_per_s = n / timings[True][0]
+    print(f"scenarios={n} intruders={n_int} reports={T} devices={len(jax.devices())} backend={jax.default_backend()}")
+    print(f"ours: {ours_s * 1e3:.1f} ms ({ours_per_s:,.0f} scenarios/s; compile {compile_s:.1f} s)")
+    print(f"ours with covariance history: {timings[True][0] * 1e3:.1f} ms ({cov_per_s:,.0f} scenarios/s)")
+    print(f"filterpy: {m} scenarios in {ref_s:.2f} s ({ref_per_s:,.1f} scenarios/s)")
+    print(f"max |ours - filterpy| position estimate: {max_err:.2e} m (float32 vs float64)")
+    print(
+        f"ratio={ours_per_s / ref_per_s:.1f} ours_per_s={ours_per_s:.0f} filterpy_per_s={ref_per_s:.1f} "
+        f"max_err_m={max_err:.2e} ours_cov_per_s={cov_per_s:.0f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

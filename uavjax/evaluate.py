@@ -1,0 +1,167 @@
+"""Safety metrics: fly a plan against the TRUE intruder tracks and score it.
+
+Separation standards (MODELS §10): NMAC is 500 ft horizontally and 100 ft vertically
+at the same time; loss of DAA well clear follows DO-365 Phase I (DAIDALUS' WCV_TAUMOD
+with DMOD = HMD* = 4,000 ft, h* = 450 ft, modified tau* = 35 s, TCOA = 0). Counts are
+EVENTS: the steps at which a (UAV, intruder) pair enters the condition. In 2-D every
+aircraft is taken to fly at the same altitude (vertical separation 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import safe_norm, signed_box_distance
+from .planners import Trajectory
+from .scenario import Scenario, ScenarioConfig
+from .tracking import AxisModel, Track, lookahead_position
+
+FT = 0.3048
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Separation minima (m, s) and the tracking look-aheads (s)."""
+
+    nmac_horizontal: float = 500 * FT
+    nmac_vertical: float = 100 * FT
+    well_clear_horizontal: float = 4000 * FT
+    well_clear_vertical: float = 450 * FT
+    well_clear_tau: float = 35.0
+    lookahead: tuple[float, float] = (10.0, 30.0)
+
+    def __post_init__(self):
+        for name in ("nmac_horizontal", "nmac_vertical", "well_clear_horizontal", "well_clear_vertical", "well_clear_tau"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"safety.{name}: must be > 0, got {getattr(self, name)}")
+        if len(self.lookahead) != 2 or any(not x > 0 for x in self.lookahead):
+            raise ValueError(f"safety.lookahead: must be two positive times (s), got {self.lookahead}")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Metrics:
+    """Per-scenario results (leading batch axes `...`); +inf where a pair does not exist.
+
+    min_horizontal / min_vertical: (..., C, I) m, closest horizontal / vertical distance
+    from each UAV to each intruder over the flight; min_horizontal_uav / min_vertical_uav:
+    (..., C, C) m between UAVs; box_distance: (..., C, B) m smallest signed distance to
+    each static box (< 0: inside); popup_distance: (..., C, P) m, the same after reveal;
+    nmac: (...,) events; well_clear_loss: (...,) events; arrival_step: (..., C) first
+    step within the goal tolerance, -1 if never; path_length: (..., C) m;
+    fuel: (..., C) N s (Σ|f|₁ dt); track_rmse: (..., 2) m, RMSE of the position predicted
+    at the two look-aheads (NaN when no established track has a look-ahead in the horizon).
+    """
+
+    min_horizontal: jax.Array
+    min_vertical: jax.Array
+    min_horizontal_uav: jax.Array
+    min_vertical_uav: jax.Array
+    box_distance: jax.Array
+    popup_distance: jax.Array
+    nmac: jax.Array
+    well_clear_loss: jax.Array
+    arrival_step: jax.Array
+    path_length: jax.Array
+    fuel: jax.Array
+    track_rmse: jax.Array
+
+
+def _events(condition):
+    """Rising edges along axis 0 of a boolean (T+1, ...) array, summed over everything."""
+    before = jnp.concatenate([jnp.zeros_like(condition[:1]), condition[:-1]])
+    return jnp.sum(condition & ~before)
+
+
+def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
+    """DO-365 Phase I loss of well clear (DAIDALUS WCV_TAUMOD, TCOA = 0).
+
+    rel_pos, rel_vel: (..., 2) horizontal relative position (m) and velocity (m/s);
+    vertical: (...,) |Δz| m. Horizontal WCV: r <= DMOD, or converging with modified tau
+    (DMOD² - r²) / (s·v) <= tau* and horizontal miss distance at CPA <= HMD*.
+    """
+    d = cfg.well_clear_horizontal
+    r2 = jnp.sum(rel_pos**2, -1)
+    sv = jnp.sum(rel_pos * rel_vel, -1)
+    vv = jnp.sum(rel_vel**2, -1)
+    converging = sv < 0
+    tau_mod = jnp.where(converging, (d**2 - r2) / jnp.where(converging, sv, -1.0), -1.0)
+    t_cpa = jnp.where(vv > 0, -sv / jnp.where(vv > 0, vv, 1.0), 0.0)
+    hmd = safe_norm(rel_pos + t_cpa[..., None] * rel_vel)
+    horizontal = (r2 <= d**2) | (converging & (tau_mod >= 0) & (tau_mod <= cfg.well_clear_tau) & (hmd <= d))
+    return horizontal & (vertical <= cfg.well_clear_vertical)
+
+
+def evaluate(
+    cfg: ScenarioConfig,
+    safety: SafetyConfig,
+    scenario: Scenario,
+    flight: Trajectory,
+    track: Track,
+    model: AxisModel,
+    established_after: int = 3,
+) -> Metrics:
+    """Metrics of ONE scenario; `track` (I, T+1, ...) is the tracker's output for it and
+    tracks count for the tracking error once `established_after` reports were fused."""
+    dim, dt = cfg.dim, cfg.dt
+    inf = jnp.inf
+    p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d)
+    v_u = jnp.swapaxes(flight.states[..., dim:], 0, 1)
+    p_i, v_i = scenario.intruder[..., :dim], scenario.intruder[..., dim:]  # (T+1, I, d)
+    pair = scenario.uav_active[:, None] & scenario.intruder_active[None, :]  # (C, I)
+
+    rel = p_u[:, :, None] - p_i[:, None]  # (T+1, C, I, d)
+    rel_v = v_u[:, :, None] - v_i[:, None]
+    horiz = safe_norm(rel[..., :2])
+    vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz)
+    nmac = (horiz < safety.nmac_horizontal) & (vert < safety.nmac_vertical) & pair
+    wcv = well_clear_violation(rel[..., :2], rel_v[..., :2], vert, safety) & pair
+
+    rel_uu = p_u[:, :, None] - p_u[:, None]  # (T+1, C, C, d)
+    C = p_u.shape[1]
+    uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
+    h_uu = safe_norm(rel_uu[..., :2])
+    v_uu = jnp.abs(rel_uu[..., 2]) if dim == 3 else jnp.zeros_like(h_uu)
+
+    box = jax.vmap(lambda p: signed_box_distance(p[:, None], scenario.box_lo, scenario.box_hi))(p_u)
+    box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], jnp.min(box, 0), inf)
+    pop = jax.vmap(lambda p: signed_box_distance(p[:, None], scenario.popup_lo, scenario.popup_hi))(p_u)
+    revealed = jnp.arange(p_u.shape[0])[:, None, None] >= scenario.popup_reveal[None, None]
+    pop = jnp.min(jnp.where(revealed, pop, inf), 0)
+    pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
+
+    at_goal = safe_norm(p_u - scenario.uav_goal[None]) <= cfg.vehicle.goal_tolerance  # (T+1, C)
+    arrival = jnp.where(jnp.any(at_goal, 0), jnp.argmax(at_goal, 0), -1)
+    arrival = jnp.where(scenario.uav_active, arrival, -1)
+    length = jnp.sum(safe_norm(jnp.diff(p_u, axis=0)), 0)
+    fuel = jnp.sum(jnp.abs(flight.controls), axis=(-1, -2)) * dt
+
+    def rmse(lookahead):
+        steps = int(round(lookahead / dt))
+        n = p_i.shape[0]
+        if steps >= n:
+            return jnp.nan
+        pred = lookahead_position(model, track, steps)[:, : n - steps]  # (I, n-steps, d)
+        truth = jnp.swapaxes(p_i[steps:], 0, 1)
+        ok = (track.n_reports[:, : n - steps] >= established_after) & scenario.intruder_active[:, None]
+        err2 = jnp.sum((pred - truth) ** 2, -1)
+        count = jnp.sum(ok)
+        return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)
+
+    return Metrics(
+        min_horizontal=jnp.where(pair, jnp.min(horiz, 0), inf),
+        min_vertical=jnp.where(pair, jnp.min(vert, 0), inf),
+        min_horizontal_uav=jnp.where(uu, jnp.min(h_uu, 0), inf),
+        min_vertical_uav=jnp.where(uu, jnp.min(v_uu, 0), inf),
+        box_distance=box,
+        popup_distance=pop,
+        nmac=_events(nmac),
+        well_clear_loss=_events(wcv),
+        arrival_step=arrival,
+        path_length=jnp.where(scenario.uav_active, length, 0.0),
+        fuel=jnp.where(scenario.uav_active, fuel, 0.0),
+        track_rmse=jnp.stack([rmse(x) for x in safety.lookahead]),
+    )

@@ -1,0 +1,71 @@
+"""Planners that turn a scenario into controls and states. `straight` is the baseline.
+
+A planner maps ONE scenario to a `Trajectory`; `PLANNERS` names them for `planner=`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import VehicleLimits, discretize, safe_norm
+from .scenario import Scenario, ScenarioConfig
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Trajectory:
+    """Flown (or planned) motion of every UAV of a scenario.
+
+    states: (..., C, T+1, 2d) [p m, v m/s]; controls: (..., C, T, d) N.
+    """
+
+    states: jax.Array
+    controls: jax.Array
+
+
+def clip_force(f, limits: VehicleLimits):
+    """Scale the horizontal force into the circle of radius f_max (inside the force
+    H-gon of thesis 3.33) and clip the vertical force to [fz_min, fz_max]."""
+    h = f[..., :2]
+    norm = safe_norm(h)
+    h = h * jnp.minimum(1.0, limits.f_max / jnp.maximum(norm, 1e-9))[..., None]
+    if f.shape[-1] == 3:
+        return jnp.concatenate([h, jnp.clip(f[..., 2:], limits.fz_min, limits.fz_max)], -1)
+    return h
+
+
+def straight(cfg: ScenarioConfig, scenario: Scenario) -> Trajectory:
+    """Fly the predefined straight path start -> goal at cruise speed (MODELS §5: the
+    thesis's predefined path), braking in time to hold the goal.
+
+    Each UAV starts on the line with its cruise velocity; a speed-tracking law aims the
+    velocity at the goal with a speed of min(cruise, sqrt(2 a d)), a = half the force
+    limit over the mass, and the forces are clipped to the limits before the exact
+    discretised dynamics (thesis 3.23) move the vehicle.
+    """
+    lim = cfg.vehicle
+    ad, bd = discretize(cfg.dim, cfg.dt, lim.mass, lim.damping)
+    brake = 0.5 * lim.f_max / lim.mass
+
+    def fly(s0, goal, cruise):
+        def step(s, _):
+            p, v = s[: cfg.dim], s[cfg.dim :]
+            e = goal - p
+            d = safe_norm(e)
+            speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(d - 0.25 * lim.goal_tolerance, 0.0)))
+            v_want = speed * e / jnp.maximum(d, 1e-9)
+            f = clip_force(lim.mass * (v_want - v) / cfg.dt + lim.damping * v, lim)
+            s_next = ad @ s + bd @ f
+            return s_next, (s_next, f)
+
+        _, (states, controls) = jax.lax.scan(step, s0, None, length=cfg.horizon)
+        return jnp.concatenate([s0[None], states]), controls
+
+    states, controls = jax.vmap(fly)(scenario.uav_start, scenario.uav_goal, scenario.uav_cruise)
+    return Trajectory(states=states, controls=controls)
+
+
+PLANNERS = {"straight": straight}

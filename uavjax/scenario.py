@@ -1,0 +1,352 @@
+"""Randomised encounters: UAVs crossing an airspace, intruders, no-fly boxes and pop-ups.
+
+`sample(key, cfg, n)` draws n scenarios fully in JAX; scenario i depends only on
+(key, i), so any scenario of a run is reproducible from the seed and its index whatever
+the batch or chunk size. Counts vary per scenario up to static maxima; the arrays are
+padded to the maxima and `*_active` masks say which entries exist.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache, partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .dynamics import VehicleLimits
+
+FAMILIES = ("encounter", "replay")
+FORMATIONS = ("none", "linear", "triangle", "trapezoid")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Static settings of a scenario family (changing them may change shapes).
+
+    Airspace: horizontal [-x/2, x/2] × [-y/2, y/2], vertical [0, z] (m). Ranges are
+    inclusive (lo, hi) pairs. Intruder motion: straight, turning (constant turn rate) or
+    accelerating (constant along-track acceleration), drawn with `motion_probs`; each
+    intruder is aimed at a random UAV's nominal path at a time within `encounter_window`
+    (fractions of the horizon) with a Gaussian miss distance.
+    """
+
+    family: str = "encounter"
+    dim: int = 3
+    horizon: int = 150
+    dt: float = 1.0
+    airspace: tuple[float, ...] = (2500.0, 2500.0, 300.0)
+    n_uavs: tuple[int, int] = (1, 5)
+    n_intruders: tuple[int, int] = (0, 8)
+    n_boxes: tuple[int, int] = (0, 3)
+    n_popups: tuple[int, int] = (0, 2)
+    uav_cruise: tuple[float, float] = (15.0, 30.0)
+    uav_altitude: tuple[float, float] = (30.0, 120.0)
+    intruder_speed: tuple[float, float] = (40.0, 90.0)
+    intruder_vertical_speed: float = 3.0
+    intruder_turn_rate_deg: float = 3.0
+    intruder_accel: float = 1.0
+    motion_probs: tuple[float, float, float] = (0.5, 0.3, 0.2)
+    encounter_window: tuple[float, float] = (0.2, 0.8)
+    miss_distance: float = 300.0
+    miss_vertical: float = 30.0
+    box_size: tuple[float, float] = (100.0, 400.0)
+    box_clearance: float = 50.0
+    popup_reveal: tuple[float, float] = (0.1, 0.6)
+    formation: str = "none"
+    formation_spacing: float = 40.0
+    vehicle: VehicleLimits = field(default_factory=VehicleLimits)
+    recording: str = ""
+    reference: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise ValueError(f"scenario.{name}: {why}")
+
+        if self.family not in FAMILIES:
+            bad("family", f"must be one of {FAMILIES}, got {self.family!r}")
+        if self.dim not in (2, 3):
+            bad("dim", f"must be 2 or 3, got {self.dim}")
+        if len(self.airspace) != self.dim or any(not a > 0 for a in self.airspace):
+            bad("airspace", f"must be {self.dim} positive extents (m), got {tuple(self.airspace)}")
+        if self.horizon < 1:
+            bad("horizon", f"must be >= 1, got {self.horizon}")
+        if not self.dt > 0:
+            bad("dt", f"must be > 0, got {self.dt}")
+        for name, low in (("n_uavs", 1), ("n_intruders", 0), ("n_boxes", 0), ("n_popups", 0)):
+            lo, hi = getattr(self, name)
+            if not low <= lo <= hi:
+                bad(name, f"must be a range {low} <= lo <= hi, got {(lo, hi)}")
+        for name in ("uav_cruise", "uav_altitude", "intruder_speed", "box_size", "encounter_window", "popup_reveal"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                bad(name, f"must be a range 0 <= lo <= hi, got {(lo, hi)}")
+        v = self.vehicle
+        if not 0 <= v.v_min <= self.uav_cruise[0] and self.uav_cruise[1] <= v.v_max:
+            bad("uav_cruise", f"must lie within the vehicle's speed limits [{v.v_min}, {v.v_max}] m/s")
+        if self.uav_cruise[0] <= 0:
+            bad("uav_cruise", "must be > 0")
+        if self.dim == 3 and not 0 <= self.uav_altitude[0] <= self.uav_altitude[1] <= self.airspace[2]:
+            bad("uav_altitude", f"must lie within [0, {self.airspace[2]}] m")
+        if self.encounter_window[1] > 1 or self.popup_reveal[1] > 1:
+            bad("encounter_window", "fractions of the horizon must be <= 1")
+        if len(self.motion_probs) != 3 or any(p < 0 for p in self.motion_probs) or sum(self.motion_probs) <= 0:
+            bad("motion_probs", f"must be 3 non-negative weights, got {self.motion_probs}")
+        if self.formation not in FORMATIONS:
+            bad("formation", f"must be one of {FORMATIONS}, got {self.formation!r}")
+        if self.family == "replay" and not self.recording:
+            bad("recording", "the replay family needs the path of a recorded ADS-B CSV")
+        if self.reference and len(self.reference) != 3:
+            bad("reference", f"must be (lat deg, lon deg, alt m), got {self.reference}")
+
+    @property
+    def max_uavs(self) -> int:
+        return self.n_uavs[1]
+
+    @property
+    def max_intruders(self) -> int:
+        return self.n_intruders[1]
+
+    @property
+    def lo(self) -> np.ndarray:
+        """(dim,) m lower corner of the airspace."""
+        a = np.asarray(self.airspace, float)
+        return np.concatenate([-a[:2] / 2, np.zeros(self.dim - 2)])
+
+    @property
+    def hi(self) -> np.ndarray:
+        a = np.asarray(self.airspace, float)
+        return np.concatenate([a[:2] / 2, a[2:]])
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Scenario:
+    """One encounter (leading batch axes `...` when batched). d = dim, C/I/B/P = maxima.
+
+    uav_start: (..., C, 2d) initial state [p m, v m/s]; uav_goal: (..., C, d) m;
+    uav_cruise: (..., C) m/s; uav_active: (..., C) bool.
+    intruder: (..., T+1, I, 2d) TRUE intruder states [p m, v m/s] per step;
+    intruder_active: (..., I) bool.
+    box_lo, box_hi: (..., B, d) m static no-fly boxes; box_active: (..., B) bool.
+    popup_lo, popup_hi: (..., P, d) m; popup_reveal: (..., P) int step from which the
+    pop-up exists; popup_active: (..., P) bool.
+    index: (...,) int, the scenario's index in its run (with the seed, its identity).
+    """
+
+    uav_start: jax.Array
+    uav_goal: jax.Array
+    uav_cruise: jax.Array
+    uav_active: jax.Array
+    intruder: jax.Array
+    intruder_active: jax.Array
+    box_lo: jax.Array
+    box_hi: jax.Array
+    box_active: jax.Array
+    popup_lo: jax.Array
+    popup_hi: jax.Array
+    popup_reveal: jax.Array
+    popup_active: jax.Array
+    index: jax.Array
+
+
+def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
+    """Offsets from the leader in the track frame (along, cross), (n, 2) m (MODELS §6)."""
+    c = np.arange(n, dtype=float)
+    if name == "linear":  # line abreast, thesis 3.3.1.1
+        return np.stack([np.zeros(n), c * spacing], -1)
+    if name == "triangle":  # a V behind the leader, alternating sides
+        rank = np.ceil(c / 2)
+        side = np.where(c % 2 == 1, 1.0, -1.0)
+        return np.stack([-rank * spacing, side * rank * spacing], -1)
+    if name == "trapezoid":  # two rows, the back one wider by half a spacing each side
+        row = (c >= 2).astype(float)
+        col = np.where(c < 2, c, c - 2) - 0.5 * (c >= 2)
+        return np.stack([-row * spacing, col * spacing * (1 + row)], -1)
+    return np.zeros((n, 2))
+
+
+def _count_mask(key, count_range, size):
+    n = jax.random.randint(key, (), count_range[0], count_range[1] + 1)
+    return jnp.arange(size) < n
+
+
+def _uniform(key, rng, shape=()):
+    return jax.random.uniform(key, shape, minval=rng[0], maxval=rng[1])
+
+
+def _sample_uavs(key, cfg: ScenarioConfig):
+    C, dim = cfg.max_uavs, cfg.dim
+    keys = jax.random.split(key, 6)
+    active = _count_mask(keys[0], cfg.n_uavs, C)
+    span = 0.45 * min(cfg.airspace[:2])
+    together = cfg.formation != "none"
+    n_routes = 1 if together else C
+    theta = jax.random.uniform(keys[1], (n_routes,), maxval=2 * math.pi)
+    lateral = jax.random.uniform(keys[2], (n_routes,), minval=-0.3, maxval=0.3) * span
+    along = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
+    cross = jnp.stack([-jnp.sin(theta), jnp.cos(theta)], -1)
+    start = -span * along + lateral[:, None] * cross
+    goal = span * along + lateral[:, None] * cross
+    if together:
+        off = jnp.asarray(formation_offsets(cfg.formation, C, cfg.formation_spacing))
+        shift = off[:, :1] * along + off[:, 1:] * cross
+        start, goal = start + shift, goal + shift
+    if dim == 3:
+        z0 = _uniform(keys[3], cfg.uav_altitude, (n_routes, 1))
+        z1 = _uniform(keys[4], cfg.uav_altitude, (n_routes, 1))
+        start = jnp.concatenate([start, jnp.broadcast_to(z0, (start.shape[0], 1))], -1)
+        goal = jnp.concatenate([goal, jnp.broadcast_to(z1, (goal.shape[0], 1))], -1)
+    start = jnp.broadcast_to(start, (C, dim))
+    goal = jnp.broadcast_to(goal, (C, dim))
+    cruise = jnp.broadcast_to(_uniform(keys[5], cfg.uav_cruise, (n_routes,)), (C,))
+    direction = (goal - start) / jnp.linalg.norm(goal - start, axis=-1, keepdims=True)
+    state = jnp.concatenate([start, cruise[:, None] * direction], -1)
+    return state, goal, cruise, active
+
+
+def _sample_boxes(key, cfg: ScenarioConfig, count_range, points, points_active):
+    """Boxes spanning the full height; any covering an active start or goal is dropped."""
+    size = count_range[1]
+    k_n, k_c, k_s = jax.random.split(key, 3)
+    active = _count_mask(k_n, count_range, size)
+    inner = 0.35 * jnp.asarray(cfg.airspace[:2])
+    centre = jax.random.uniform(k_c, (size, 2), minval=-inner, maxval=inner)
+    half = _uniform(k_s, cfg.box_size, (size, 2)) / 2
+    lo, hi = centre - half, centre + half
+    if cfg.dim == 3:
+        lo = jnp.concatenate([lo, jnp.zeros((size, 1))], -1)
+        hi = jnp.concatenate([hi, jnp.full((size, 1), cfg.airspace[2])], -1)
+    m = cfg.box_clearance
+    covers = jnp.all((points[None, :, :2] > lo[:, None, :2] - m) & (points[None, :, :2] < hi[:, None, :2] + m), -1)
+    active = active & ~jnp.any(covers & points_active[None], -1)
+    return lo, hi, active
+
+
+def intruder_track(cfg: ScenarioConfig, anchor_step, anchor_state, speed, heading, turn_rate, accel, climb):
+    """TRUE states of ONE intruder, (T+1, 2d), passing `anchor_state` at `anchor_step`.
+
+    Speed s(τ) = clip(s + a τ) within `intruder_speed`, heading ψ(τ) = ψ + ω τ (from
+    north, clockwise), constant climb rate; positions integrate the velocity with the
+    trapezoid rule on the step grid (exact for straight and accelerating tracks).
+    """
+    dt = cfg.dt
+    tau = (jnp.arange(cfg.horizon + 1) - anchor_step) * dt
+    s = jnp.clip(speed + accel * tau, *cfg.intruder_speed)
+    psi = heading + turn_rate * tau
+    vel = jnp.stack([s * jnp.sin(psi), s * jnp.cos(psi)], -1)
+    if cfg.dim == 3:
+        vel = jnp.concatenate([vel, jnp.full((cfg.horizon + 1, 1), climb)], -1)
+    steps = 0.5 * dt * (vel[1:] + vel[:-1])
+    pos = jnp.concatenate([jnp.zeros((1, cfg.dim)), jnp.cumsum(steps, 0)])
+    pos = pos - pos[anchor_step] + anchor_state
+    return jnp.concatenate([pos, vel], -1)
+
+
+def _sample_intruders(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
+    I, dim, T = cfg.max_intruders, cfg.dim, cfg.horizon
+    k_n, k_each = jax.random.split(key)
+    active = _count_mask(k_n, cfg.n_intruders, I)
+
+    def one(k):
+        ks = jax.random.split(k, 9)
+        target = jax.random.categorical(ks[0], jnp.where(uav_active, 0.0, -jnp.inf))
+        lo, hi = cfg.encounter_window
+        step = jax.random.randint(ks[1], (), int(lo * T), max(int(hi * T), int(lo * T) + 1))
+        start, goal = uav_state[target, :dim], uav_goal[target]
+        leg = goal - start
+        length = jnp.linalg.norm(leg)
+        cruise = jnp.linalg.norm(uav_state[target, dim:])
+        nominal = start + leg / length * jnp.minimum(cruise * step * cfg.dt, length)
+        miss = jax.random.normal(ks[2], (dim,)) * jnp.array([cfg.miss_distance] * 2 + [cfg.miss_vertical] * (dim - 2))
+        motion = jax.random.categorical(ks[3], jnp.log(jnp.asarray(cfg.motion_probs)))
+        omega = jnp.where(motion == 1, _uniform(ks[4], (-1, 1)) * math.radians(cfg.intruder_turn_rate_deg), 0.0)
+        accel = jnp.where(motion == 2, _uniform(ks[5], (-1, 1)) * cfg.intruder_accel, 0.0)
+        climb = _uniform(ks[6], (-1, 1)) * cfg.intruder_vertical_speed
+        speed = _uniform(ks[7], cfg.intruder_speed)
+        heading = jax.random.uniform(ks[8], maxval=2 * math.pi)
+        return intruder_track(cfg, step, nominal + miss, speed, heading, omega, accel, climb)
+
+    tracks = jax.vmap(one)(jax.random.split(k_each, I))  # (I, T+1, 2d)
+    return jnp.swapaxes(tracks, 0, 1), active
+
+
+@lru_cache(maxsize=8)
+def recorded_grid(path: str, reference: tuple, dt: float):
+    """A recording on a regular time grid: truth (n_tracks, n_steps, 6), valid (n_tracks, n_steps)."""
+    from .adsb import read_recording, resample
+
+    rec = read_recording(path, tuple(reference) if reference else None)
+    end = max(float(t.time[-1]) for t in rec.tracks)
+    times = np.arange(0.0, end + dt / 2, dt)
+    truth, valid = zip(*(resample(t, times) for t in rec.tracks))
+    return np.stack(truth), np.stack(valid), rec
+
+
+def _replay_intruders(key, cfg: ScenarioConfig):
+    """Intruders taken from a recording: a random window, the tracks seen throughout it."""
+    truth, valid, _ = recorded_grid(cfg.recording, tuple(cfg.reference), cfg.dt)
+    n_tracks, n_grid = valid.shape
+    n = cfg.horizon + 1
+    if n_grid < n:
+        raise ValueError(
+            f"scenario.recording: {n_grid} steps of {cfg.dt:g} s recorded, the horizon needs {n}"
+        )
+    I, dim = cfg.max_intruders, cfg.dim
+    k_w, k_tie = jax.random.split(key)
+    start = jax.random.randint(k_w, (), 0, n_grid - n + 1)
+    window = jax.lax.dynamic_slice_in_dim(jnp.asarray(valid), start, n, axis=1)
+    whole = jnp.all(window, axis=1)
+    score = whole + 0.5 * jax.random.uniform(k_tie, (n_tracks,))
+    pick = jax.lax.top_k(score, min(I, n_tracks))[1]
+    states = jax.lax.dynamic_slice_in_dim(jnp.asarray(truth, jnp.float32), start, n, axis=1)[pick]
+    states = jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1)
+    active = whole[pick]
+    if I > n_tracks:  # fewer recorded aircraft than slots: pad with inactive copies
+        pad = I - n_tracks
+        states = jnp.concatenate([states, jnp.repeat(states[:1], pad, 0)])
+        active = jnp.concatenate([active, jnp.zeros(pad, bool)])
+    return jnp.swapaxes(states, 0, 1), active
+
+
+def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
+    """Scenario `index` of the run with root `key` (MODELS §1-2)."""
+    k = jax.random.fold_in(key, index)
+    k_uav, k_box, k_pop, k_int, k_rev = jax.random.split(k, 5)
+    state, goal, cruise, uav_active = _sample_uavs(k_uav, cfg)
+    points = jnp.concatenate([state[:, : cfg.dim], goal])
+    points_active = jnp.concatenate([uav_active, uav_active])
+    box_lo, box_hi, box_active = _sample_boxes(k_box, cfg, cfg.n_boxes, points, points_active)
+    pop_lo, pop_hi, pop_active = _sample_boxes(k_pop, cfg, cfg.n_popups, points, points_active)
+    lo, hi = cfg.popup_reveal
+    reveal = jax.random.randint(
+        k_rev, (cfg.n_popups[1],), int(lo * cfg.horizon), max(int(hi * cfg.horizon), int(lo * cfg.horizon) + 1)
+    )
+    if cfg.family == "replay":
+        intruder, intruder_active = _replay_intruders(k_int, cfg)
+    else:
+        intruder, intruder_active = _sample_intruders(k_int, cfg, state, goal, uav_active)
+    return Scenario(
+        uav_start=state,
+        uav_goal=goal,
+        uav_cruise=cruise,
+        uav_active=uav_active,
+        intruder=intruder,
+        intruder_active=intruder_active,
+        box_lo=box_lo,
+        box_hi=box_hi,
+        box_active=box_active,
+        popup_lo=pop_lo,
+        popup_hi=pop_hi,
+        popup_reveal=reveal,
+        popup_active=pop_active,
+        index=jnp.asarray(index, jnp.int32),
+    )
+
+
+@partial(jax.jit, static_argnames=("cfg", "n"))
+def sample(key, cfg: ScenarioConfig, n: int, start=0) -> Scenario:
+    """Scenarios start .. start+n-1 of the run with root `key`, batched on a leading axis."""
+    return jax.vmap(lambda i: sample_one(key, cfg, i))(start + jnp.arange(n))
