@@ -71,7 +71,21 @@ def run_batch(setup: Setup, key, start, n: int) -> Outcome:
     return jax.vmap(lambda i: run_one(setup, key, i))(start + jnp.arange(n))
 
 
-@partial(jax.jit, static_argnames=("setup", "n"))
-def metrics_batch(setup: Setup, key, start, n: int) -> Metrics:
-    """Only the metrics of scenarios start .. start+n-1 (the rest never leaves the device)."""
-    return jax.vmap(lambda i: run_one(setup, key, i).metrics)(start + jnp.arange(n))
+def sizes(scenario: Scenario) -> dict:
+    """How many UAVs, intruders, boxes and pop-ups a scenario really has: (...,) int each."""
+    count = lambda mask: jnp.sum(mask, axis=-1)
+    return {
+        "uavs": count(scenario.uav_active),
+        "intruders": count(scenario.intruder_active),
+        "boxes": count(scenario.box_active),
+        "popups": count(scenario.popup_active),
+    }
+
+
+@partial(jax.jit, static_argnames=("setup", "n", "n_keep"))
+def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
+    """Metrics and sizes of scenarios start .. start+n-1, and the scenarios and flights
+    of the first `n_keep` of them (for plots); nothing else leaves the device."""
+    out = jax.vmap(lambda i: run_one(setup, key, i))(start + jnp.arange(n))
+    keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight))
+    return out.metrics, sizes(out.scenario), keep

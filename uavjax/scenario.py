@@ -50,8 +50,8 @@ class ScenarioConfig:
     intruder_accel: float = 1.0
     motion_probs: tuple[float, float, float] = (0.5, 0.3, 0.2)
     encounter_window: tuple[float, float] = (0.2, 0.8)
-    miss_distance: float = 300.0
-    miss_vertical: float = 30.0
+    miss_distance: float = 500.0
+    miss_vertical: float = 50.0
     box_size: tuple[float, float] = (100.0, 400.0)
     box_clearance: float = 50.0
     popup_reveal: tuple[float, float] = (0.1, 0.6)
@@ -84,10 +84,20 @@ class ScenarioConfig:
             if not 0 <= lo <= hi:
                 bad(name, f"must be a range 0 <= lo <= hi, got {(lo, hi)}")
         v = self.vehicle
-        if not 0 <= v.v_min <= self.uav_cruise[0] and self.uav_cruise[1] <= v.v_max:
-            bad("uav_cruise", f"must lie within the vehicle's speed limits [{v.v_min}, {v.v_max}] m/s")
+        for name in ("mass", "v_max", "f_max", "goal_tolerance"):
+            if not getattr(v, name) > 0:
+                bad(f"vehicle.{name}", f"must be > 0, got {getattr(v, name)}")
+        for name in ("damping", "v_min"):
+            if not getattr(v, name) >= 0:
+                bad(f"vehicle.{name}", f"must be >= 0, got {getattr(v, name)}")
+        if v.n_faces < 3:
+            bad("vehicle.n_faces", f"must be >= 3, got {v.n_faces}")
+        if not (v.vz_min <= 0 <= v.vz_max and v.fz_min <= 0 <= v.fz_max):
+            bad("vehicle.vz_min", "the vertical speed and force ranges must contain 0")
         if self.uav_cruise[0] <= 0:
-            bad("uav_cruise", "must be > 0")
+            bad("uav_cruise", f"must be > 0, got {self.uav_cruise}")
+        if not (v.v_min <= self.uav_cruise[0] and self.uav_cruise[1] <= v.v_max):
+            bad("uav_cruise", f"must lie within the vehicle's speed limits [{v.v_min}, {v.v_max}] m/s")
         if self.dim == 3 and not 0 <= self.uav_altitude[0] <= self.uav_altitude[1] <= self.airspace[2]:
             bad("uav_altitude", f"must lie within [0, {self.airspace[2]}] m")
         if self.encounter_window[1] > 1 or self.popup_reveal[1] > 1:

@@ -1,0 +1,1 @@
+"""Hydra configuration of uavjax, shipped in the wheel as the package `uavjax.conf`."""

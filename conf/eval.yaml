@@ -1,0 +1,16 @@
+# uavjax eval: sample encounters, track intruders, plan, fly, score.
+defaults:
+  - eval_schema
+  - scenario: encounter
+  - planner: straight
+  - adsb: default
+  - tracking: cv
+  - safety: default
+  - _self_
+
+n_scenarios: 4096
+seed: 0
+
+hydra:
+  job:
+    chdir: false

@@ -1,0 +1,9 @@
+# Constant-acceleration Kalman filter (white jerk), position reports only.
+defaults:
+  - tracking_schema
+  - _self_
+
+model: ca
+use_velocity: false
+accel_psd_h: 0.05
+accel_psd_v: 0.01

@@ -1,0 +1,120 @@
+"""Hydra structured configs for `uavjax eval`, derived from the frozen config dataclasses.
+
+The frozen dataclasses (`ScenarioConfig`, `AdsbConfig`, ...) are the one source of every
+field, default and check. Hydra needs mutable dataclasses with list-typed sequences, so
+`schema(cls)` derives a twin for the ConfigStore, and `to_static(cls, node)` turns the
+composed config back into the frozen, hashable object the jitted code takes (running its
+checks, whose messages name the field). A typo in an override is an error because the
+schema puts every group in struct mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from .adsb import AdsbConfig
+from .evaluate import SafetyConfig
+from .scenario import ScenarioConfig
+from .tracking import TrackerConfig
+
+
+def _is_tuple(tp) -> bool:
+    return typing.get_origin(tp) is tuple
+
+
+@lru_cache(maxsize=None)
+def schema(cls: type) -> type:
+    """A mutable dataclass with the fields and defaults of frozen dataclass `cls`;
+    tuples become lists, nested config dataclasses become their schemas."""
+    hints = typing.get_type_hints(cls)
+    fields = []
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if dataclasses.is_dataclass(tp):
+            sub = schema(tp)
+            fields.append((f.name, sub, field(default_factory=lambda sub=sub, d=default: sub(**_plain(d)))))
+        elif _is_tuple(tp):
+            args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+            elem = args[0] if args else Any
+            fields.append((f.name, List[elem], field(default_factory=lambda d=default: list(d))))
+        else:
+            fields.append((f.name, tp, field(default=default)))
+    return dataclasses.make_dataclass(cls.__name__ + "Schema", fields)
+
+
+def _plain(obj) -> dict:
+    """A frozen config instance as keyword arguments for its schema."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            v = schema(type(v))(**_plain(v))
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[f.name] = v
+    return out
+
+
+def to_static(cls: type, node: Any):
+    """The frozen `cls` built from a composed config node (lists -> tuples, recursively)."""
+    data = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        v, tp = data[f.name], hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            v = to_static(tp, v)
+        elif _is_tuple(tp):
+            v = tuple(v)
+        kwargs[f.name] = v
+    return cls(**kwargs)
+
+
+@dataclass
+class PlannerSchema:
+    name: str = "straight"
+
+
+@dataclass
+class EvalSchema:
+    """Top level of `uavjax eval` (stable keys: n_scenarios, seed, scenario=, planner=)."""
+
+    n_scenarios: int = 4096
+    seed: int = 0
+    chunk_size: int = 1024
+    progress: bool = True
+    plot: bool = True
+    plot_scenarios: int = 4
+    resume: bool = True
+    scenario: Any = MISSING
+    planner: Any = MISSING
+    adsb: Any = MISSING
+    tracking: Any = MISSING
+    safety: Any = MISSING
+
+
+GROUPS = {
+    "scenario": ScenarioConfig,
+    "adsb": AdsbConfig,
+    "tracking": TrackerConfig,
+    "safety": SafetyConfig,
+}
+
+
+def register() -> None:
+    """Put the schemas into Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="eval_schema", node=EvalSchema)
+    cs.store(group="planner", name="planner_schema", node=PlannerSchema)
+    for group, cls in GROUPS.items():
+        cs.store(group=group, name=f"{group}_schema", node=schema(cls))

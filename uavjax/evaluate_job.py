@@ -1,0 +1,304 @@
+"""The `uavjax eval` job: chunked, resumable evaluation of a batch of encounters.
+
+Scenarios are evaluated `chunk_size` at a time by ONE compiled function (the last chunk
+is padded, never recompiled). Each finished chunk is written atomically to
+`chunks/` in the Hydra run directory, so an interrupted run loses nothing: rerun with
+the same `hydra.run.dir` and the finished chunks are reused. At the end the job writes
+`scenarios.csv` (one row per scenario), `summary.json` and `eval.png`.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .adsb import RecordingError
+from .config import register, to_static
+from .evaluate import SafetyConfig
+from .scenario import ScenarioConfig
+
+
+def _fail(message: str):
+    print(f"uavjax eval: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def build_setup(cfg):
+    """The frozen Setup of a composed config; a bad value exits with one line naming it."""
+    from verify import ContractError
+
+    from .adsb import AdsbConfig
+    from .cli import conf_dir
+    from .pipeline import Setup
+    from .tracking import TrackerConfig
+
+    try:
+        scenario = to_static(ScenarioConfig, cfg.scenario)
+        if scenario.recording and not os.path.isabs(scenario.recording) and not os.path.exists(scenario.recording):
+            shipped = os.path.join(conf_dir(), scenario.recording)
+            if os.path.exists(shipped):
+                import dataclasses
+
+                scenario = dataclasses.replace(scenario, recording=shipped)
+        setup = Setup(
+            scenario=scenario,
+            adsb=to_static(AdsbConfig, cfg.adsb),
+            tracking=to_static(TrackerConfig, cfg.tracking),
+            safety=to_static(SafetyConfig, cfg.safety),
+            planner=cfg.planner.name,
+        )
+        for name in ("n_scenarios", "chunk_size"):
+            if cfg[name] < 1:
+                raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
+        if scenario.family == "replay":
+            from .scenario import recorded_grid
+
+            recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
+    except (ValueError, TypeError, ContractError, RecordingError) as e:
+        _fail(str(e).splitlines()[0])
+    return setup
+
+
+def run_hydra(args: list[str], config_dir: str) -> None:
+    import hydra
+
+    register()
+    sys.argv = ["uavjax eval", *args]
+    hydra.main(config_path=config_dir, config_name="eval", version_base=None)(run)()
+
+
+def _atomic(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _fingerprint(setup, seed: int, chunk: int) -> str:
+    return hashlib.sha1(f"{setup!r}|{seed}|{chunk}".encode()).hexdigest()[:10]
+
+
+def run(cfg) -> dict:
+    """The Hydra task: evaluate cfg.n_scenarios encounters and write the results."""
+    import logging
+
+    from hydra.core.hydra_config import HydraConfig
+
+    for noisy in ("jax", "matplotlib"):  # Hydra sets the root logger to INFO
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    setup = build_setup(cfg)
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
+                        cfg.plot_scenarios, cfg.resume)
+
+
+def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int = 1024, progress: bool = True,
+                 plot: bool = True, plot_scenarios: int = 4, resume: bool = True) -> dict:
+    """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`; returns the summary."""
+    import jax
+
+    from .pipeline import eval_chunk
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    chunk_dir = out_dir / "chunks"
+    chunk_dir.mkdir(exist_ok=True)
+    chunk = min(chunk_size, n_scenarios)
+    n_keep = min(plot_scenarios, chunk) if plot else 0
+    tag = _fingerprint(setup, seed, chunk)
+    key = jax.random.key(seed)
+    starts = list(range(0, n_scenarios, chunk))
+    compiled, compile_s, run_s, computed = None, 0.0, 0.0, 0
+    parts = []
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    bar = Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("scenarios"),
+                   TimeRemainingColumn(), console=console, disable=not progress)
+    try:
+        with bar:
+            task = bar.add_task("eval", total=n_scenarios)
+            for start in starts:
+                path = chunk_dir / f"chunk-{tag}-{start:09d}.npz"
+                if resume and path.exists():
+                    with np.load(path) as f:
+                        parts.append({k: f[k] for k in f.files})
+                else:
+                    if compiled is None:
+                        t0 = time.perf_counter()
+                        compiled = eval_chunk.lower(setup, key, start, chunk, n_keep).compile()
+                        compile_s = time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    metrics, sizes, keep = jax.device_get(compiled(key, start))
+                    run_s += time.perf_counter() - t0
+                    computed += chunk
+                    part = {f"m_{k}": v for k, v in vars(metrics).items()}
+                    part.update({f"n_{k}": v for k, v in sizes.items()})
+                    if start == 0 and n_keep:
+                        scenario, flight = keep
+                        part.update({f"s_{k}": v for k, v in vars(scenario).items()})
+                        part["f_states"] = flight.states
+                    _atomic(path, lambda f, part=part: np.savez(f, **part))
+                    parts.append(part)
+                bar.update(task, completed=min(start + chunk, n_scenarios))
+    except KeyboardInterrupt:
+        console.print(
+            f"interrupted: {len(parts)} of {len(starts)} chunks are saved in {chunk_dir}; "
+            f"rerun with hydra.run.dir={out_dir} to resume"
+        )
+        raise SystemExit(130)
+
+    results = {k: np.concatenate([p[k] for p in parts])[:n_scenarios] for k in parts[0] if k[:2] in ("m_", "n_")}
+    rows = scenario_rows(results)
+    summary = summarise(results, setup, n_scenarios, seed)
+    summary["timing"] = {
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "scenarios_computed": computed,
+        "scenarios_per_s": computed / run_s if run_s > 0 else None,
+        "backend": jax.default_backend(),
+    }
+    write_rows(out_dir / "scenarios.csv", rows)
+    _atomic(out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
+    if plot and n_keep:
+        first = parts[0]
+        from .plots import eval_figure
+
+        eval_figure(out_dir / "eval.png", first, results, setup)
+    print_summary(summary, console)
+    console.print(f"results: {out_dir}")
+    return summary
+
+
+def _finite_min(a: np.ndarray, axes) -> np.ndarray:
+    return np.min(a, axis=axes) if a.size else np.full(a.shape[0], np.inf)
+
+
+def scenario_rows(r: dict) -> list[dict]:
+    """One flat record per scenario."""
+    per = {
+        "uavs": r["n_uavs"],
+        "intruders": r["n_intruders"],
+        "boxes": r["n_boxes"],
+        "popups": r["n_popups"],
+        "min_horizontal_m": _finite_min(r["m_min_horizontal"], (1, 2)),
+        "min_vertical_m": _finite_min(r["m_min_vertical"], (1, 2)),
+        "min_uav_horizontal_m": _finite_min(r["m_min_horizontal_uav"], (1, 2)),
+        "min_box_distance_m": _finite_min(r["m_box_distance"], (1, 2)),
+        "min_popup_distance_m": _finite_min(r["m_popup_distance"], (1, 2)),
+        "nmac": r["m_nmac"],
+        "well_clear_loss": r["m_well_clear_loss"],
+        "arrived": np.sum(r["m_arrival_step"] >= 0, axis=1),
+        "last_arrival_step": np.max(r["m_arrival_step"], axis=1),
+        "path_length_m": np.sum(r["m_path_length"], axis=1),
+        "fuel_Ns": np.sum(r["m_fuel"], axis=1),
+        "track_rmse_10s_m": r["m_track_rmse"][:, 0],
+        "track_rmse_30s_m": r["m_track_rmse"][:, 1],
+    }
+    n = len(per["uavs"])
+    return [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    def fmt(v):
+        if isinstance(v, float):
+            return "" if not math.isfinite(v) else f"{v:.6g}"
+        return v
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: fmt(v) for k, v in row.items()})
+    _atomic(path, lambda f: f.write(buf.getvalue().encode()))
+
+
+def _stat(x: np.ndarray) -> dict | None:
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return None
+    return {
+        "min": float(x.min()),
+        "p5": float(np.percentile(x, 5)),
+        "median": float(np.median(x)),
+        "mean": float(x.mean()),
+        "max": float(x.max()),
+    }
+
+
+def summarise(r: dict, setup, n: int, seed: int) -> dict:
+    """Batch-level safety and efficiency figures (JSON-ready, no inf/NaN)."""
+    active_uavs = int(r["n_uavs"].sum())
+    pairs = np.isfinite(r["m_min_horizontal"])
+    box_pairs = np.isfinite(r["m_box_distance"])
+    pop_pairs = np.isfinite(r["m_popup_distance"])
+    min_h = _finite_min(r["m_min_horizontal"], (1, 2))
+    return {
+        "n_scenarios": n,
+        "seed": seed,
+        "scenario_family": setup.scenario.family,
+        "dim": setup.scenario.dim,
+        "planner": setup.planner,
+        "uavs": active_uavs,
+        "intruders": int(r["n_intruders"].sum()),
+        "uav_intruder_pairs": int(pairs.sum()),
+        "nmac_events": int(r["m_nmac"].sum()),
+        "scenarios_with_nmac": int((r["m_nmac"] > 0).sum()),
+        "well_clear_loss_events": int(r["m_well_clear_loss"].sum()),
+        "scenarios_with_well_clear_loss": int((r["m_well_clear_loss"] > 0).sum()),
+        "min_horizontal_separation_m": _stat(min_h),
+        "box_incursions": int((r["m_box_distance"] < 0).sum()),
+        "uav_box_pairs": int(box_pairs.sum()),
+        "popup_incursions": int((r["m_popup_distance"] < 0).sum()),
+        "uav_popup_pairs": int(pop_pairs.sum()),
+        "arrived_fraction": float((r["m_arrival_step"] >= 0).sum() / max(active_uavs, 1)),
+        "arrival_step": _stat(r["m_arrival_step"][r["m_arrival_step"] >= 0].astype(float)),
+        "path_length_m": _stat(r["m_path_length"][r["m_path_length"] > 0]),
+        "fuel_Ns": _stat(r["m_fuel"][r["m_path_length"] > 0]),
+        "track_rmse_10s_m": _stat(r["m_track_rmse"][:, 0]),
+        "track_rmse_30s_m": _stat(r["m_track_rmse"][:, 1]),
+    }
+
+
+def print_summary(s: dict, console) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"uavjax eval: {s['n_scenarios']} {s['scenario_family']} scenarios, planner {s['planner']}")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    pct = lambda a, b: f"{a} ({100 * a / b:.1f} %)" if b else str(a)
+    n = s["n_scenarios"]
+    t.add_row("UAVs / intruders", f"{s['uavs']} / {s['intruders']}")
+    t.add_row("NMAC events (scenarios)", f"{s['nmac_events']} ({pct(s['scenarios_with_nmac'], n)})")
+    t.add_row("loss of well clear events (scenarios)",
+              f"{s['well_clear_loss_events']} ({pct(s['scenarios_with_well_clear_loss'], n)})")
+    sep = s["min_horizontal_separation_m"]
+    if sep:
+        t.add_row("min horizontal separation p5 / median", f"{sep['p5']:.0f} m / {sep['median']:.0f} m")
+    t.add_row("UAV-box incursions", pct(s["box_incursions"], s["uav_box_pairs"]))
+    t.add_row("UAV-pop-up incursions", pct(s["popup_incursions"], s["uav_popup_pairs"]))
+    t.add_row("UAVs arrived", f"{100 * s['arrived_fraction']:.1f} %")
+    for key, label in (("track_rmse_10s_m", "tracking RMSE at 10 s"), ("track_rmse_30s_m", "tracking RMSE at 30 s")):
+        if s[key]:
+            t.add_row(label, f"{s[key]['mean']:.1f} m")
+    timing = s.get("timing", {})
+    if timing.get("scenarios_per_s"):
+        t.add_row("throughput (compile)", f"{timing['scenarios_per_s']:,.0f} scenarios/s ({timing['compile_s']:.1f} s)")
+    console.print(t)
