@@ -277,12 +277,12 @@ def read_recording(path: str | os.PathLike, reference: tuple[float, float, float
 def resample(track_: RecordedTrack, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Truth on a time grid by linear interpolation: (n, 6) [enu, vel] and (n,) valid mask.
 
-    Outside the recorded span (or across gaps longer than 30 s) the track is invalid.
+    Outside the recorded span, and inside gaps longer than 30 s, the track is invalid.
     """
     t = track_.time
     cols = [np.interp(times, t, track_.enu[:, k]) for k in range(3)]
     cols += [np.interp(times, t, track_.vel[:, k]) for k in range(3)]
     idx = np.clip(np.searchsorted(t, times), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(times), int)
     gap = (t[idx] - t[idx - 1]) if len(t) > 1 else np.full(len(times), np.inf)
-    valid = (times >= t[0]) & (times <= t[-1]) & (gap <= 30.0)
+    valid = (times >= t[0]) & (times <= t[-1]) & ((gap <= 30.0) | np.isin(times, t))
     return np.stack(cols, axis=-1), valid

@@ -1,0 +1,144 @@
+"""The batched Kalman filter against filterpy's full-state filter."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uavjax.tracking import TrackerConfig, axis_models, lookahead_position, predict, prior_cov, track, track_batch
+
+POS_SIGMA = np.array([12.0, 12.0, 23.0])
+VEL_SIGMA = np.array([1.2, 1.2, 2.3])
+
+
+def full_state_filter(cfg, model, dim):
+    """filterpy's filter over the whole state, ordered axis by axis: [x, vx, (ax), y, ...]."""
+    k, m = cfg.order, model.R.shape[-1]
+    n = dim * k
+    kf = KalmanFilter(dim_x=n, dim_z=dim * m)
+    F, Q, H, R, P = (np.zeros(s) for s in [(n, n), (n, n), (dim * m, n), (dim * m, dim * m), (n, n)])
+    for a in range(dim):
+        s, r = slice(a * k, (a + 1) * k), slice(a * m, (a + 1) * m)
+        F[s, s], Q[s, s], P[s, s] = model.F, np.asarray(model.Q[a]), np.asarray(prior_cov(cfg))
+        H[r, s], R[r, r] = model.H, np.asarray(model.R[a])
+    kf.F, kf.Q, kf.H, kf.R, kf.P = F, Q, H, R, P
+    return kf
+
+
+def reference(cfg, model, pos, vel, received):
+    """Run filterpy with the same prior convention: centred on the first received report,
+    one step before step 0; predict every step, update when a report was received."""
+    T, dim = pos.shape
+    kf = full_state_filter(cfg, model, dim)
+    x = np.zeros(dim * cfg.order)
+    x[0 :: cfg.order] = pos[np.argmax(received)] if received.any() else 0.0
+    kf.x = x
+    means, covs = [], []
+    for t in range(T):
+        kf.predict()
+        if received[t]:
+            z = np.stack([pos[t], vel[t]], -1).ravel() if cfg.use_velocity else pos[t]
+            kf.update(z)
+        means.append(kf.x.reshape(dim, cfg.order).copy())
+        covs.append(np.stack([kf.P[a * cfg.order:(a + 1) * cfg.order, a * cfg.order:(a + 1) * cfg.order]
+                              for a in range(dim)]))
+    return np.array(means), np.array(covs)
+
+
+def reports(seed, T, dim, drop):
+    rng = np.random.default_rng(seed)
+    vel = np.array([80.0, -30.0, 2.0][:dim])
+    truth = 3000.0 + np.arange(T)[:, None] * vel + np.cumsum(rng.normal(size=(T, dim)), 0)
+    pos = truth + rng.normal(size=(T, dim)) * POS_SIGMA[:dim]
+    v = vel + rng.normal(size=(T, dim)) * VEL_SIGMA[:dim]
+    received = rng.random(T) >= drop
+    return pos, v, received
+
+
+@pytest.mark.parametrize("model_name, use_velocity", [("cv", True), ("cv", False), ("ca", True), ("ca", False)])
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("drop", [0.0, 0.4])
+def test_filter_equals_filterpy(model_name, use_velocity, dim, drop):
+    cfg = TrackerConfig(model=model_name, use_velocity=use_velocity)
+    model = axis_models(cfg, 1.0, POS_SIGMA[:dim], VEL_SIGMA[:dim])
+    pos, vel, received = reports(dim + int(10 * drop), 40, dim, drop)
+    got = track(cfg, model, jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(received))
+    want_mean, want_cov = reference(cfg, model, pos, vel, received)
+    np.testing.assert_allclose(got.mean, want_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.cov, want_cov, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(got.n_reports, np.cumsum(received))
+
+
+def test_batched_track_and_track_batch_equal_one_at_a_time():
+    cfg = TrackerConfig()
+    model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
+    data = [reports(s, 30, 3, 0.2) for s in range(6)]
+    pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data])).reshape((2, 3) + data[0][i].shape) for i in range(3))
+    one = [track(cfg, model, *(jnp.asarray(a) for a in d)) for d in data]
+    for got in (track(cfg, model, pos, vel, rec), track_batch(cfg, model, pos, vel, rec, chunk=2)):
+        np.testing.assert_allclose(np.asarray(got.mean).reshape(6, 30, 3, 2), np.stack([o.mean for o in one]),
+                                   atol=1e-9)
+        np.testing.assert_allclose(np.asarray(got.cov).reshape(6, 30, 3, 2, 2), np.stack([o.cov for o in one]),
+                                   atol=1e-9)
+    no_cov = track_batch(cfg, model, pos, vel, rec, chunk=4, keep_cov=False)
+    assert no_cov.cov is None
+    np.testing.assert_allclose(np.asarray(no_cov.mean).reshape(6, 30, 3, 2), np.stack([o.mean for o in one]),
+                               atol=1e-9)
+
+
+def test_a_track_without_reports_stays_at_its_prior():
+    cfg = TrackerConfig()
+    model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
+    pos, vel, _ = reports(0, 10, 3, 0.0)
+    got = track(cfg, model, jnp.asarray(pos), jnp.asarray(vel), jnp.zeros(10, bool))
+    np.testing.assert_array_equal(got.mean, 0.0)
+    assert np.all(np.diff(got.cov[:, 0, 0, 0]) > 0)  # uncertainty only grows
+
+
+def test_prediction_and_lookahead_equal_the_transition_powers():
+    cfg = TrackerConfig(model="ca")
+    model = axis_models(cfg, 0.5, POS_SIGMA, VEL_SIGMA)
+    rng = np.random.default_rng(3)
+    mean = rng.normal(size=(3, 3))
+    a = rng.normal(size=(3, 3, 3))
+    cov = a @ np.swapaxes(a, -1, -2) + np.eye(3)
+    means, covs = predict(model, jnp.asarray(mean), jnp.asarray(cov), 5)
+    F = model.F
+    for n in range(6):
+        Fn = np.linalg.matrix_power(F, n)
+        want_cov = Fn @ cov @ Fn.T + sum(
+            np.linalg.matrix_power(F, j) @ np.asarray(model.Q) @ np.linalg.matrix_power(F, j).T for j in range(n)
+        )
+        np.testing.assert_allclose(means[n], mean @ Fn.T, atol=1e-12)
+        np.testing.assert_allclose(covs[n], want_cov, rtol=1e-10, atol=1e-10)
+    pos, vel, rec = reports(1, 12, 3, 0.0)
+    tr = track(cfg, model, jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(rec))
+    ahead = lookahead_position(model, tr, 4)
+    np.testing.assert_allclose(ahead, (np.asarray(tr.mean) @ np.linalg.matrix_power(F, 4).T)[..., 0], atol=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    model_name=st.sampled_from(["cv", "ca"]),
+    use_velocity=st.booleans(),
+    psd=st.floats(1e-3, 1e2),
+    nacp_sigma=st.floats(1.0, 3000.0),
+    drop=st.floats(0.0, 0.9),
+    prior=st.floats(10.0, 1e4),
+)
+def test_covariances_stay_symmetric_positive_definite(seed, model_name, use_velocity, psd, nacp_sigma, drop, prior):
+    cfg = TrackerConfig(model=model_name, use_velocity=use_velocity, accel_psd_h=psd, accel_psd_v=psd / 10,
+                        init_pos_sigma=prior)
+    sigma = np.array([nacp_sigma, nacp_sigma, nacp_sigma / 2])
+    pos, vel, received = reports(seed, 50, 3, drop)
+    for dtype in (jnp.float64, jnp.float32):
+        with jax.enable_x64(dtype == jnp.float64):
+            model = axis_models(cfg, 1.0, sigma, sigma / 10)
+            got = track(cfg, model, jnp.asarray(pos, dtype), jnp.asarray(vel, dtype), jnp.asarray(received))
+            cov = np.asarray(got.cov, np.float64)
+        np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))
+        assert np.all(np.linalg.eigvalsh(cov) > 0), "covariance lost positive definiteness"
