@@ -27,14 +27,15 @@ class Trajectory:
 
 
 def clip_force(f, limits: VehicleLimits):
-    """Scale the horizontal force into the circle of radius f_max (inside the force
-    H-gon of thesis 3.33) and clip the vertical force to [fz_min, fz_max]."""
-    h = f[..., :2]
-    norm = safe_norm(h)
-    h = h * jnp.minimum(1.0, limits.f_max / jnp.maximum(norm, 1e-9))[..., None]
+    """Scale a force (..., d) N down, keeping its direction, until the horizontal part
+    lies in the circle of radius f_max (inside the force H-gon of thesis 3.33) and the
+    vertical part in [fz_min, fz_max]."""
+    scale = jnp.minimum(1.0, limits.f_max / jnp.maximum(safe_norm(f[..., :2]), 1e-12))
     if f.shape[-1] == 3:
-        return jnp.concatenate([h, jnp.clip(f[..., 2:], limits.fz_min, limits.fz_max)], -1)
-    return h
+        fz = f[..., 2]
+        room = jnp.where(fz > 0, limits.fz_max, -limits.fz_min)
+        scale = jnp.minimum(scale, room / jnp.maximum(jnp.abs(fz), 1e-12))
+    return f * scale[..., None]
 
 
 def straight(cfg: ScenarioConfig, scenario: Scenario) -> Trajectory:
