@@ -24,7 +24,10 @@ FT = 0.3048
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Separation minima (m, s) and the tracking look-aheads (s)."""
+    """Separation minima (m, s) and the tracking look-aheads (s) for the metrics, and the
+    planning margins a `verify.Problem` gets: intruder_box, the half-size of an intruder's
+    box before its 2σ inflation (thesis threat radius 75 m); uav_separation, between
+    UAVs (thesis safety margin 10 m); corner_angle_deg, γ of the corner-cutting margin."""
 
     nmac_horizontal: float = 500 * FT
     nmac_vertical: float = 100 * FT
@@ -32,9 +35,13 @@ class SafetyConfig:
     well_clear_vertical: float = 450 * FT
     well_clear_tau: float = 35.0
     lookahead: tuple[float, float] = (10.0, 30.0)
+    intruder_box: float = 75.0
+    uav_separation: float = 10.0
+    corner_angle_deg: float = 45.0
 
     def __post_init__(self):
-        for name in ("nmac_horizontal", "nmac_vertical", "well_clear_horizontal", "well_clear_vertical", "well_clear_tau"):
+        for name in ("nmac_horizontal", "nmac_vertical", "well_clear_horizontal", "well_clear_vertical",
+                     "well_clear_tau", "intruder_box", "uav_separation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name}: must be > 0, got {getattr(self, name)}")
         if len(self.lookahead) != 2 or any(not x > 0 for x in self.lookahead):

@@ -191,8 +191,9 @@ def _sample_uavs(key, cfg: ScenarioConfig):
     C, dim = cfg.max_uavs, cfg.dim
     keys = jax.random.split(key, 6)
     active = _count_mask(keys[0], cfg.n_uavs, C)
-    span = 0.45 * min(cfg.airspace[:2])
     together = cfg.formation != "none"
+    extent = np.abs(formation_offsets(cfg.formation, C, cfg.formation_spacing)).max() if together else 0.0
+    span = 0.45 * min(cfg.airspace[:2]) - extent  # the whole formation stays inside the airspace
     n_routes = 1 if together else C
     theta = jax.random.uniform(keys[1], (n_routes,), maxval=2 * math.pi)
     lateral = jax.random.uniform(keys[2], (n_routes,), minval=-0.3, maxval=0.3) * span

@@ -1,0 +1,89 @@
+"""`uavjax eval` end to end: files, resume, sweeps, and one-line errors on bad input."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SMALL = ["n_scenarios=40", "chunk_size=16", "scenario.horizon=40", "plot_scenarios=2", "progress=false"]
+
+
+def uavjax_eval(*args, cwd):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    return subprocess.run([sys.executable, "-m", "uavjax.cli", "eval", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    out = root / "run"
+    proc = uavjax_eval(*SMALL, f"hydra.run.dir={out}", cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_eval_writes_rows_summary_plot_and_chunks(run_dir):
+    rows = list(csv.DictReader(open(run_dir / "scenarios.csv")))
+    assert [int(r["index"]) for r in rows] == list(range(40))
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["n_scenarios"] == 40 and summary["planner"] == "straight"
+    assert summary["nmac_events"] == sum(int(r["nmac"]) for r in rows)
+    assert summary["uavs"] == sum(int(r["uavs"]) for r in rows)
+    assert summary["timing"]["scenarios_computed"] == 48  # three chunks of 16, the last padded
+    assert (run_dir / "eval.png").stat().st_size > 10_000
+    assert len(list((run_dir / "chunks").glob("chunk-*.npz"))) == 3
+
+
+def test_interrupted_run_resumes_from_its_chunks(run_dir):
+    before = (run_dir / "scenarios.csv").read_text()
+    chunks = sorted((run_dir / "chunks").glob("chunk-*.npz"))
+    chunks[-1].unlink()  # as if the run had been stopped during the last chunk
+    proc = uavjax_eval(*SMALL, f"hydra.run.dir={run_dir}", cwd=run_dir.parent)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["timing"]["scenarios_computed"] == 16
+    assert (run_dir / "scenarios.csv").read_text() == before  # the same scenarios, the same results
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("n_scenarioss=3", "Could not override 'n_scenarioss'"),
+        ("scenario.vehicle.v_max=-3", "scenario.vehicle.v_max: must be > 0, got -3"),
+        ("scenario=nope", "Could not find 'scenario/nope' (choose one of: encounter"),
+        ("adsb.nacp=12", "adsb.nacp: must be an integer 1..11"),
+        ("n_scenarios=0", "n_scenarios: must be >= 1"),
+    ],
+)
+def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
+    proc = uavjax_eval(override, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("text", ["", "timestamp,icao24\n1,abc\n"])
+def test_unusable_recording_is_one_line_of_error(tmp_path, text):
+    path = tmp_path / "rec.csv"
+    path.write_text(text)
+    proc = uavjax_eval("scenario=replay", f"scenario.recording={path}", cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert str(path) in proc.stderr
+
+
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]])
+def test_multirun_sweeps_with_basic_and_joblib_launchers(tmp_path, launcher):
+    sweep = tmp_path / "sweep"
+    args = ["-m", *launcher, "seed=0,1", "n_scenarios=8", "chunk_size=8", "scenario.horizon=30", "plot=false",
+            "progress=false", f"hydra.sweep.dir={sweep}"]
+    proc = uavjax_eval(*args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summaries = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in (0, 1)]
+    assert [s["seed"] for s in summaries] == [0, 1]
+    assert summaries[0]["uavs"] != summaries[1]["uavs"] or summaries[0]["nmac_events"] != summaries[1]["nmac_events"]

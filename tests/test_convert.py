@@ -1,0 +1,34 @@
+"""Scenario batches become valid verify.Problem / Plan instances."""
+
+import jax
+import numpy as np
+
+import verify
+from uavjax.convert import intruder_boxes, to_plan, to_problem
+from uavjax.pipeline import Setup, run_batch
+from uavjax.scenario import ScenarioConfig
+
+
+def test_a_batch_scenario_converts_to_a_valid_problem_and_plan():
+    setup = Setup(scenario=ScenarioConfig(horizon=40, formation="triangle", n_uavs=(3, 3)))
+    out = jax.device_get(run_batch(setup, jax.random.key(0), 0, 4))
+    for i in range(4):
+        one = jax.tree_util.tree_map(lambda a: a[i], out)
+        boxes = intruder_boxes(setup.axis_model(), one.track, step=5, n_steps=setup.scenario.horizon,
+                               half_size=setup.safety.intruder_box)
+        problem = to_problem(setup, one.scenario, boxes)
+        again = verify.problem_from_dict(verify.problem_to_dict(problem))  # validates every field
+        assert len(again.vehicles) == 3 and len(again.static_boxes) == int(one.scenario.box_active.sum())
+        assert len(again.moving_boxes) == int(one.scenario.intruder_active.sum())
+        active = np.flatnonzero(one.scenario.intruder_active)
+        if active.size:
+            j = active[0]
+            np.testing.assert_allclose(again.moving_boxes[0].center[0], one.track.mean[j, 5, :, 0])
+            sigma = np.sqrt(one.track.cov[j, 5, :, 0, 0])
+            np.testing.assert_allclose(again.moving_boxes[0].half_size[0], 75.0 + 2 * sigma)
+            assert np.all(np.diff(again.moving_boxes[0].half_size[:, 0]) > 0)  # σ grows with look-ahead
+        np.testing.assert_allclose(np.linalg.norm(again.formation.offsets[:, :2], axis=1), [0, 40 * 2**0.5, 40 * 2**0.5])
+        plan = to_plan(one.scenario, one.flight)
+        verify.check_plan(plan, again)
+        # a plan's total fuel term stays below one step of arrival time
+        assert again.fuel_weight * np.abs(plan.controls).sum(axis=(1, 2)).max() < 1.0

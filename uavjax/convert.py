@@ -1,0 +1,97 @@
+"""From the JAX side to the verifier's contract: one scenario of a batch as a
+`verify.Problem`, one flight as a `verify.Plan` (DESIGN.md: uavjax imports verify for this)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+
+import verify
+
+from .pipeline import Setup
+from .planners import Trajectory
+from .scenario import Scenario
+from .tracking import AxisModel, Track, position_sigma, predict
+
+
+def intruder_boxes(model: AxisModel, track_: Track, step: int, n_steps: int, half_size: float):
+    """Predicted intruder boxes from the estimate at `step` (thesis 3.34, MODELS §2).
+
+    track_: (I, T+1, ...) one scenario's tracks. Returns centres (I, n_steps+1, d) m and
+    half-sizes (I, n_steps+1, d) m = `half_size` + 2σ of the predicted position.
+    """
+    if track_.cov is None:
+        raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
+    mean, cov = track_.mean[:, step], track_.cov[:, step]
+    means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
+    return np.asarray(means[..., 0]), half_size + 2.0 * np.asarray(position_sigma(covs))
+
+
+def fuel_weight(setup: Setup) -> float:
+    """ε of thesis 3.1: so small that a plan's whole fuel term stays below one step of
+    arrival time (MODELS §3): 1 / (2 T max|f|₁)."""
+    lim, cfg = setup.scenario.vehicle, setup.scenario
+    max_l1 = math.sqrt(2) * lim.f_max + (max(lim.fz_max, -lim.fz_min) if cfg.dim == 3 else 0.0)
+    return 1.0 / (2.0 * cfg.horizon * max_l1)
+
+
+def to_problem(setup: Setup, scenario: Scenario, boxes=None) -> verify.Problem:
+    """ONE scenario (no batch axes) as a Problem; only active UAVs, boxes and pop-ups.
+
+    boxes: (centres, half_sizes) of the moving intruder boxes, (I, T+1, d) each, e.g.
+    from `intruder_boxes`; only active intruders are kept. The corner-cutting margin is
+    v_max dt / 2 sin γ (thesis 3.36).
+    """
+    cfg, lim = setup.scenario, setup.scenario.vehicle
+    s = jax.tree_util.tree_map(np.asarray, scenario)
+    if s.uav_active.ndim != 1:
+        raise ValueError("to_problem: takes one scenario, not a batch (index it first)")
+    vehicles = tuple(
+        verify.Vehicle(
+            initial_state=s.uav_start[c].astype(float),
+            goal=s.uav_goal[c].astype(float),
+            mass=lim.mass, v_max=lim.v_max, f_max=lim.f_max, v_min=lim.v_min,
+            vz_min=lim.vz_min, vz_max=lim.vz_max, fz_min=lim.fz_min, fz_max=lim.fz_max,
+            damping=lim.damping, n_faces=lim.n_faces, goal_tolerance=lim.goal_tolerance,
+            waypoints=np.zeros((0, cfg.dim)),
+        )
+        for c in np.flatnonzero(s.uav_active)
+    )
+    static = tuple(verify.Box(s.box_lo[b].astype(float), s.box_hi[b].astype(float))
+                   for b in np.flatnonzero(s.box_active))
+    popups = tuple(verify.PopUp(s.popup_lo[b].astype(float), s.popup_hi[b].astype(float), int(s.popup_reveal[b]))
+                   for b in np.flatnonzero(s.popup_active))
+    moving = ()
+    if boxes is not None:
+        centres, halves = (np.asarray(a, float) for a in boxes)
+        moving = tuple(verify.MovingBox(centres[i], halves[i]) for i in np.flatnonzero(s.intruder_active))
+    formation = None
+    if cfg.formation != "none":
+        starts = np.stack([v.initial_state[: cfg.dim] for v in vehicles])
+        formation = verify.Formation(offsets=starts - starts[0], mode="fixed")
+    problem = verify.Problem(
+        dim=cfg.dim,
+        dt=cfg.dt,
+        horizon=cfg.horizon,
+        position_min=cfg.lo,
+        position_max=cfg.hi,
+        vehicles=vehicles,
+        static_boxes=static,
+        popups=popups,
+        moving_boxes=moving,
+        vehicle_separation=setup.safety.uav_separation,
+        corner_margin=lim.v_max * cfg.dt / 2 * math.sin(math.radians(setup.safety.corner_angle_deg)),
+        fuel_weight=fuel_weight(setup),
+        formation=formation,
+    )
+    verify.check_problem(problem)
+    return problem
+
+
+def to_plan(scenario: Scenario, flight: Trajectory) -> verify.Plan:
+    """ONE scenario's flight as a Plan of its active UAVs (discrete choices unknown)."""
+    active = np.flatnonzero(np.asarray(scenario.uav_active))
+    return verify.Plan(states=np.asarray(flight.states, float)[active],
+                       controls=np.asarray(flight.controls, float)[active])
