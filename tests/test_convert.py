@@ -23,8 +23,8 @@ def test_a_batch_scenario_converts_to_a_valid_problem_and_plan():
         active = np.flatnonzero(one.scenario.intruder_active)
         if active.size:
             j = active[0]
-            np.testing.assert_allclose(again.moving_boxes[0].center[0], one.track.mean[j, 5, :, 0])
-            sigma = np.sqrt(one.track.cov[j, 5, :, 0, 0])
+            np.testing.assert_allclose(again.moving_boxes[0].center[0], one.track.position[5, j])
+            sigma = np.sqrt(one.track.cov[5, j, :, 0, 0])
             np.testing.assert_allclose(again.moving_boxes[0].half_size[0], 75.0 + 2 * sigma)
             assert np.all(np.diff(again.moving_boxes[0].half_size[:, 0]) > 0)  # σ grows with look-ahead
         np.testing.assert_allclose(np.linalg.norm(again.formation.offsets[:, :2], axis=1), [0, 40 * 2**0.5, 40 * 2**0.5])

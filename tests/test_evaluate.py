@@ -47,10 +47,10 @@ def encounter(uavs, intruders, box=None, popup=None, popup_reveal=0):
 
 
 def metrics(scenario, flight, received=None):
-    truth = np.swapaxes(np.asarray(scenario.intruder), 0, 1)
-    rec = np.ones(truth.shape[:2], bool) if received is None else received
-    tracks = track(TRACKER, MODEL, jnp.asarray(truth[..., :3]), jnp.asarray(truth[..., 3:]), jnp.asarray(rec))
-    return evaluate(CFG, SAFETY, scenario, flight, tracks, MODEL), tracks
+    truth = np.asarray(scenario.intruder)  # (T+1, I, 6)
+    rec = jnp.asarray(np.ones(truth.shape[:2], bool) if received is None else received)
+    tracks = track(TRACKER, MODEL, jnp.asarray(truth[..., :3]), jnp.asarray(truth[..., 3:]), rec)
+    return evaluate(CFG, SAFETY, scenario, flight, tracks, MODEL, rec), tracks
 
 
 def test_head_on_at_the_same_altitude_is_one_nmac_and_one_loss_of_well_clear():
@@ -139,15 +139,15 @@ def test_tracking_rmse_is_the_lookahead_error_of_established_tracks():
     t = np.arange(T + 1)
     turning = np.stack([3000 * np.sin(t / 60), 3000 * np.cos(t / 60), np.full(T + 1, 500.0)], -1)
     turning = np.concatenate([turning, np.gradient(turning, axis=0)], -1)
-    received = np.ones((2, T + 1), bool)
-    received[0, :20] = False
+    received = np.ones((T + 1, 2), bool)
+    received[:20, 0] = False
     scenario, flight = encounter([uav], [turning])
     m, tracks = metrics(scenario, flight, received)
     F = MODEL.F
     for i, look in enumerate(SAFETY.lookahead):
         n = int(look)
-        pred = (np.asarray(tracks.mean[0]) @ np.linalg.matrix_power(F, n).T)[:-n, :, 0]
-        ok = np.cumsum(received[0])[:-n] >= TRACKER.established_after
+        pred = (np.asarray(tracks.mean[:, 0]) @ np.linalg.matrix_power(F, n).T)[:-n, :, 0]
+        ok = np.cumsum(received[:, 0])[:-n] >= TRACKER.established_after
         err = np.linalg.norm(pred - turning[n:, :3], axis=-1)[ok]
         assert float(m.track_rmse[i]) == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
     assert float(m.track_rmse[1]) > float(m.track_rmse[0]) > 1.0  # a CV model lags a turn

@@ -69,24 +69,25 @@ def test_filter_equals_filterpy(model_name, use_velocity, dim, drop):
     want_mean, want_cov = reference(cfg, model, pos, vel, received)
     np.testing.assert_allclose(got.mean, want_mean, rtol=0, atol=1e-9)
     np.testing.assert_allclose(got.cov, want_cov, rtol=1e-9, atol=1e-9)
-    np.testing.assert_array_equal(got.n_reports, np.cumsum(received))
+    assert (got.acceleration is None) == (model_name == "cv")
 
 
 def test_batched_track_and_track_batch_equal_one_at_a_time():
     cfg = TrackerConfig()
     model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
     data = [reports(s, 30, 3, 0.2) for s in range(6)]
-    pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data])).reshape((2, 3) + data[0][i].shape) for i in range(3))
     one = [track(cfg, model, *(jnp.asarray(a) for a in d)) for d in data]
-    for got in (track(cfg, model, pos, vel, rec), track_batch(cfg, model, pos, vel, rec, chunk=2)):
-        np.testing.assert_allclose(np.asarray(got.mean).reshape(6, 30, 3, 2), np.stack([o.mean for o in one]),
-                                   atol=1e-9)
-        np.testing.assert_allclose(np.asarray(got.cov).reshape(6, 30, 3, 2, 2), np.stack([o.cov for o in one]),
-                                   atol=1e-9)
-    no_cov = track_batch(cfg, model, pos, vel, rec, chunk=4, keep_cov=False)
+    # time-major batch (T, 2, 3, ...)
+    pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data], 1)).reshape((30, 2, 3) + data[0][i].shape[1:])
+                     for i in range(3))
+    want_mean = np.stack([o.mean for o in one], 1).reshape(30, 2, 3, 3, 2)
+    want_cov = np.stack([o.cov for o in one], 1).reshape(30, 2, 3, 3, 2, 2)
+    for got in (track(cfg, model, pos, vel, rec), track_batch(cfg, model, pos, vel, rec)):
+        np.testing.assert_allclose(got.mean, want_mean, atol=1e-9)
+        np.testing.assert_allclose(got.cov, want_cov, atol=1e-9)
+    no_cov = track_batch(cfg, model, pos, vel, rec, keep_cov=False)
     assert no_cov.cov is None
-    np.testing.assert_allclose(np.asarray(no_cov.mean).reshape(6, 30, 3, 2), np.stack([o.mean for o in one]),
-                               atol=1e-9)
+    np.testing.assert_allclose(no_cov.mean, want_mean, atol=1e-9)
 
 
 def test_a_track_without_reports_stays_at_its_prior():

@@ -111,8 +111,9 @@ class AdsbConfig:
 class Reports:
     """ADS-B reports on the step grid; steps without a report have received = False.
 
-    pos: (..., T+1, d) m reported position; vel: (..., T+1, d) m/s reported velocity;
-    received: (..., T+1) bool.
+    Time-major like `Scenario.intruder` (what the tracker scans over): pos (T+1, ..., d) m
+    reported position; vel (T+1, ..., d) m/s reported velocity; received (T+1, ...) bool.
+    `sample_reports` makes those of one aircraft, (T+1, d).
     """
 
     pos: jax.Array

@@ -19,12 +19,12 @@ from .tracking import AxisModel, Track, position_sigma, predict
 def intruder_boxes(model: AxisModel, track_: Track, step: int, n_steps: int, half_size: float):
     """Predicted intruder boxes from the estimate at `step` (thesis 3.34, MODELS §2).
 
-    track_: (I, T+1, ...) one scenario's tracks. Returns centres (I, n_steps+1, d) m and
+    track_: (T+1, I, ...) one scenario's tracks. Returns centres (I, n_steps+1, d) m and
     half-sizes (I, n_steps+1, d) m = `half_size` + 2σ of the predicted position.
     """
     if track_.cov is None:
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
-    mean, cov = track_.mean[:, step], track_.cov[:, step]
+    mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
     return np.asarray(means[..., 0]), half_size + 2.0 * np.asarray(position_sigma(covs))
 

@@ -109,10 +109,12 @@ def evaluate(
     flight: Trajectory,
     track: Track,
     model: AxisModel,
+    received: jax.Array,
     established_after: int = 3,
 ) -> Metrics:
-    """Metrics of ONE scenario; `track` (I, T+1, ...) is the tracker's output for it and
-    tracks count for the tracking error once `established_after` reports were fused."""
+    """Metrics of ONE scenario. `track` (T+1, I, ...) is the tracker's output for it from
+    the reports marked in `received` (T+1, I); a track counts for the tracking error once
+    `established_after` reports were fused."""
     dim, dt = cfg.dim, cfg.dt
     inf = jnp.inf
     p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d)
@@ -151,9 +153,10 @@ def evaluate(
         n = p_i.shape[0]
         if steps >= n:
             return jnp.nan
-        pred = lookahead_position(model, track, steps)[:, : n - steps]  # (I, n-steps, d)
-        truth = jnp.swapaxes(p_i[steps:], 0, 1)
-        ok = (track.n_reports[:, : n - steps] >= established_after) & scenario.intruder_active[:, None]
+        pred = lookahead_position(model, track, steps)[: n - steps]  # (n-steps, I, d)
+        truth = p_i[steps:]
+        fused = jnp.cumsum(received.astype(jnp.int32), axis=0)[: n - steps]
+        ok = (fused >= established_after) & scenario.intruder_active[None]
         err2 = jnp.sum((pred - truth) ** 2, -1)
         count = jnp.sum(ok)
         return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)

@@ -56,12 +56,13 @@ def run_one(setup: Setup, key, index) -> Outcome:
     scenario = sample_one(k_scenario, cfg, index)
     n_intruders = cfg.max_intruders
     keys = jax.random.split(jax.random.fold_in(k_adsb, index), n_intruders)
-    truth = jnp.swapaxes(scenario.intruder, 0, 1)  # (I, T+1, 2d)
-    reports = jax.vmap(lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x))(keys, truth)
+    one = lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x)
+    reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
     model = setup.axis_model()
-    tracks = jax.vmap(lambda r: track(setup.tracking, model, r.pos, r.vel, r.received))(reports)
+    tracks = track(setup.tracking, model, reports.pos, reports.vel, reports.received)
     flight = PLANNERS[setup.planner](cfg, scenario)
-    metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, setup.tracking.established_after)
+    metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, reports.received,
+                       setup.tracking.established_after)
     return Outcome(scenario, reports, tracks, flight, metrics)
 
 

@@ -83,25 +83,23 @@ class AxisModel:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Track:
-    """Filtered intruder estimates; k = 2 (CV) or 3 (CA) states per axis.
+    """Filtered intruder estimates, time-major like `Scenario.intruder`.
 
-    mean: (..., T, d, k) [m, m/s, (m/s²)] per axis; cov: (..., T, d, k, k);
-    n_reports: (..., T) int, reports fused so far.
+    position: (T, ..., d) m; velocity: (T, ..., d) m/s; acceleration: (T, ..., d) m/s²
+    for the CA model, else None; cov: (T, ..., d, k, k) per-axis covariance of
+    [p, v(, a)], None when the filter ran without keeping it.
     """
 
-    mean: jax.Array
-    cov: jax.Array
-    n_reports: jax.Array
+    position: jax.Array
+    velocity: jax.Array
+    acceleration: jax.Array | None = None
+    cov: jax.Array | None = None
 
     @property
-    def position(self) -> jax.Array:
-        """(..., T, d) m."""
-        return self.mean[..., 0]
-
-    @property
-    def velocity(self) -> jax.Array:
-        """(..., T, d) m/s."""
-        return self.mean[..., 1]
+    def mean(self) -> jax.Array:
+        """(T, ..., d, k): the per-axis state [p, v(, a)]."""
+        parts = [self.position, self.velocity] + ([self.acceleration] if self.acceleration is not None else [])
+        return jnp.stack(parts, axis=-1)
 
 
 def transition(order: int, dt: float, q: float):
@@ -244,119 +242,74 @@ def predict_step(model: AxisModel, x, P):
     return jnp.stack(xs, -1), jnp.stack([jnp.stack(r, -1) for r in Ps], -2)
 
 
-def _stack(nested):
-    """Nested lists of (T, ...) arrays -> one array (T, ..., k[, m])."""
-    if not isinstance(nested[0], list):
-        return jnp.stack(nested, -1)
-    return jnp.stack([jnp.stack(row, -1) for row in nested], -2)
-
-
-def filter_axes(model: AxisModel, x0, P0, z, received, keep_cov: bool = True):
-    """Kalman filter of g axes of one track that share one model, hence one covariance.
-
-    model: one axis's Q (k, k), R (m, m); x0 (g, ..., k), P0 (..., k, k): the prior one
-    step BEFORE the first report; z: m arrays (T, g, ...), the reported position (and
-    velocity); received (T, ...) bool. Time-major, so every per-track scalar is a
-    contiguous array over the batch. Every step predicts, then updates with its report
-    if received. The covariance recursion does not depend on the data, so x and y (equal
-    noise, the same reports) share it exactly.
-    Returns means (T, g, ..., k) and covariances (T, ..., k, k) after each update (None
-    unless `keep_cov`).
-    """
-    F = _const(model.F)
-    Q, R = _lists(model.Q, 2), _diagonal(model.R)
-
-    def step(carry, inputs):
-        x, P = carry
-        z_t, r_t = inputs
-        K, P = _gain_and_update(R, _predict_cov(F, Q, P), r_t)
-        x = _update_mean(_predict_mean(F, x), z_t, K)
-        return (x, P), (x, P if keep_cov else None)
-
-    _, (x, P) = jax.lax.scan(step, (_lists(x0, 1), _lists(P0, 2)), (z, received))
-    return _stack(x), (_stack(P) if keep_cov else None)
-
-
 def _update_mean(x, z, K):
-    """x + K (z - H x); K (k, m) per track broadcasts over the g axes."""
+    """x + K (z - H x); K (k, m) per track broadcasts over the axes that share it."""
     m = len(K[0])
     innovation = [z[j] - x[j] for j in range(m)]
     return [x[i] + sum(K[i][j] * innovation[j] for j in range(m)) for i in range(len(x))]
 
 
 def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bool = True) -> Track:
-    """Track intruders from their reports; any leading batch shape `...` (none for one).
+    """Kalman-filter intruder reports, time-major, any batch shape `...` (none for one).
 
-    pos (..., T, d) m and vel (..., T, d) m/s reported; received (..., T) bool. Without
-    `keep_cov` the covariance history is not written out (Track.cov is None): estimates
-    only, at about twice the speed. The
-    prior, one step before step 0, is centred on each track's first received report with zero velocity, and the
-    filter works relative to that origin so float32 keeps millimetres at tens of
-    kilometres. The filter runs time-major over the whole batch at once (one scan, every
-    product elementwise over the batch); the horizontal axes share one covariance (their
-    models are equal by construction), z has its own.
+    pos (T, ..., d) m and vel (T, ..., d) m/s reported; received (T, ...) bool. Every
+    step predicts, then updates with its report if one was received. The prior, one
+    step before step 0, is centred on each track's first received report with zero
+    velocity. The filter works relative to the centre of the track's reports, so float32
+    keeps about a millimetre at ten kilometres. Without `keep_cov`, Track.cov is None
+    (estimates only, faster).
+
+    One `lax.scan` over time; every quantity is a contiguous array over the batch and
+    every product elementwise, so XLA fuses each step into a few loops. x and y have
+    equal noise and the same reports, and the covariance recursion does not depend on
+    the data, so they share one covariance and gain exactly.
     """
-    first = jnp.argmax(received, axis=-1)
-    origin = jnp.take_along_axis(pos, first[..., None, None], axis=-2)[..., 0, :]
-    origin = jnp.where(jnp.any(received, axis=-1)[..., None], origin, 0.0)  # (..., d)
-    rel = pos - origin[..., None, :]
-    z = [rel, vel] if cfg.use_velocity else [rel]  # m arrays (..., T, d)
-    # Time-major with the axis next: (T, d, ...), so the batch is the contiguous minor
-    # part of every per-axis scalar and the shared covariance broadcasts along a major axis.
-    nb = received.ndim - 1
-    z = [jnp.moveaxis(zj, (-2, -1), (0, 1)) for zj in z]  # (T, d, ...)
-    r = jnp.moveaxis(received, -1, 0)  # (T, ...)
-    T, dim, k = pos.shape[-2], pos.shape[-1], cfg.order
-    batch = pos.shape[:-2]
-    P0 = jnp.broadcast_to(prior_cov(cfg), batch + (k, k))
-    means, covs = [], []
+    dim, k = pos.shape[-1], cfg.order
+    batch = pos.shape[1:-1]
+    seen = jnp.any(received, axis=0)[..., None]
+    report = lambda t: jnp.where(seen, jnp.take_along_axis(pos, t[None, ..., None], axis=0)[0], 0.0)
+    origin = report(jnp.argmax(received, axis=0))  # (..., d) the first report
+    last = report(received.shape[0] - 1 - jnp.argmax(received[::-1], axis=0))
+    frame = 0.5 * (origin + last)  # the filter's frame: halfway along the track, so |p| stays small
+    F = _const(model.F)
+    groups = []  # (axes, Q, R) per set of axes sharing a model: horizontal, vertical
     for axes in ([0, 1], [2])[: dim - 1]:
-        group = jax.tree_util.tree_map(lambda a: a[axes[0]], model)
-        x0 = jnp.zeros((len(axes),) + batch + (k,))
-        m, c = filter_axes(group, x0, P0, [zj[:, axes] for zj in z], r, keep_cov)
-        means.append(m)
+        groups.append((axes, _lists(model.Q[axes[0]], 2), _diagonal(model.R[axes[0]])))
+    P0 = _lists(jnp.broadcast_to(prior_cov(cfg), batch + (k, k)), 2)
+    zero = jnp.zeros(batch, pos.dtype)
+    x0 = [[origin[..., a] - frame[..., a]] + [zero] * (k - 1) for a in range(dim)]
+
+    def step(carry, inputs):
+        x, P = carry
+        p_t, v_t, r_t = inputs
+        x_new, P_new, cov_axes = [None] * dim, [], [None] * dim
+        for (axes, Q, R), P_g in zip(groups, P):
+            K, P_g = _gain_and_update(R, _predict_cov(F, Q, P_g), r_t)
+            P_new.append(P_g)
+            for a in axes:
+                z = [p_t[..., a] - frame[..., a]] + ([v_t[..., a]] if cfg.use_velocity else [])
+                x_new[a] = _update_mean(_predict_mean(F, x[a]), z, K)
+                cov_axes[a] = P_g
+        # written per state as (..., d): stacking over the axes inside the step costs no pass
+        states = [jnp.stack([x_new[a][s] for a in range(dim)], -1) for s in range(k)]
+        states[0] = states[0] + frame
+        cov = None
         if keep_cov:
-            covs.append(jnp.broadcast_to(c[:, None], (T, len(axes)) + c.shape[1:]))
-    to_batch_major = lambda a: jnp.moveaxis(a, (0, 1), (nb, nb + 1))  # (..., T, d, k[, k])
-    means = to_batch_major(jnp.concatenate(means, axis=1))
-    means = means.at[..., 0].add(origin[..., None, :])
-    covs = to_batch_major(jnp.concatenate(covs, axis=1)) if keep_cov else None
-    return Track(mean=means, cov=covs, n_reports=jnp.cumsum(received.astype(jnp.int32), axis=-1))
+            cov = jnp.stack([jnp.stack([jnp.stack(row, -1) for row in c], -2) for c in cov_axes], -3)
+        return (x_new, P_new), (states, cov)
+
+    P0s = [P0 for _ in groups]
+    _, (states, cov) = jax.lax.scan(step, (x0, P0s), (pos, vel, received))
+    return Track(
+        position=states[0], velocity=states[1], acceleration=states[2] if k == 3 else None, cov=cov
+    )
 
 
-@partial(jax.jit, static_argnames=("cfg", "chunk", "keep_cov"))
-def track_batch(
-    cfg: TrackerConfig, model: AxisModel, pos, vel, received, chunk: int = 512, keep_cov: bool = True
-) -> Track:
-    """Track a large batch: pos, vel (N, ..., T, d), received (N, ..., T) -> Track.
-
-    The tracks are flattened and filtered `chunk` at a time (`lax.map`), so everything a
-    chunk touches stays in cache, and the chunks are split over all local devices
-    (`shard_map`; on a CPU, `jax_num_cpu_devices` sets how many cores take part).
-    """
-    lead = pos.shape[:-2]
-    T, dim = pos.shape[-2:]
-    arrays = (pos.reshape(-1, T, dim), vel.reshape(-1, T, dim), received.reshape(-1, T))
-    total = arrays[0].shape[0]
-    devices = jax.devices()
-    chunk = min(chunk, -(-total // len(devices)))
-    pad = (-total) % (chunk * len(devices))
-    if pad:
-        arrays = [jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) for a in arrays]
-
-    def per_device(*local):
-        chunked = [a.reshape((-1, chunk) + a.shape[1:]) for a in local]
-        out = jax.lax.map(lambda args: track(cfg, model, *args, keep_cov=keep_cov), chunked)
-        return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
-
-    if len(devices) > 1:
-        from jax.sharding import Mesh, PartitionSpec
-
-        mesh = Mesh(np.asarray(devices), ("tracks",))
-        spec = PartitionSpec("tracks")
-        per_device = jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-    out = per_device(*arrays)
-    return jax.tree_util.tree_map(lambda a: a[:total].reshape(lead + a.shape[1:]), out)
+@partial(jax.jit, static_argnames=("cfg", "keep_cov"))
+def track_batch(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bool = True) -> Track:
+    """`track`, jit-compiled once per configuration and shape: the entry point for big
+    time-major batches, e.g. reports (T, scenarios, intruders, d)."""
+    return track(cfg, model, pos, vel, received, keep_cov)
 
 
 def predict(model: AxisModel, mean, cov, n_steps: int):
@@ -380,6 +333,6 @@ def position_sigma(cov) -> jax.Array:
 
 
 def lookahead_position(model: AxisModel, track_: Track, steps: int) -> jax.Array:
-    """Position predicted `steps` ahead from every filtered estimate: (..., T, d) m."""
+    """Position predicted `steps` ahead from every filtered estimate: (T, ..., d) m."""
     row = np.linalg.matrix_power(model.F, steps)[0]
     return jnp.sum(jnp.asarray(row, track_.mean.dtype) * track_.mean, axis=-1)

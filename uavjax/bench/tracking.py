@@ -2,19 +2,18 @@
 
 10,000 scenarios × 4 intruders × 60 reports, 3-D constant-velocity model fusing position
 and velocity reports (the eval default). Ours: `track_batch` over the whole batch,
-estimates only (`keep_cov=False`) and, reported beside it, with the covariance history
-kept. Reference: `filterpy.kalman.KalmanFilter` with the same F, Q, H, R and prior, one
+time-major, estimates only (`keep_cov=False`) and, reported beside it, with the
+covariance history kept. Reference: `filterpy.kalman.KalmanFilter` with the same F, Q, H, R and prior, one
 filter per track, predict then (if a report arrived) update at every step, storing x.
 filterpy is timed on a subset of scenarios and its rate scaled; both outputs are
 compared on that subset. Last line: ratio=… ours_per_s=… filterpy_per_s=… max_err_m=…
 
-    python -m uavjax.bench.tracking [--scenarios 10000] [--reference 100] [--devices N]
+    python -m uavjax.bench.tracking [--scenarios 10000] [--reference 100]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 
@@ -25,13 +24,10 @@ def main(argv=None):
     parser.add_argument("--reports", type=int, default=60)
     parser.add_argument("--reference", type=int, default=100, help="scenarios run through filterpy")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--devices", type=int, default=os.cpu_count(), help="CPU devices (cores) for ours")
-    parser.add_argument("--chunk", type=int, default=512, help="tracks per chunk in track_batch")
     args = parser.parse_args(argv)
 
     import jax
 
-    jax.config.update("jax_num_cpu_devices", args.devices)
     import numpy as np
     from filterpy.kalman import KalmanFilter
 
@@ -48,14 +44,14 @@ def main(argv=None):
     scenarios = sample(key, scen_cfg, n)
     truth = jax.numpy.swapaxes(scenarios.intruder, 1, 2)  # (n, I, T, 6)
     keys = jax.random.split(jax.random.key(1), n * n_int).reshape(n, n_int)
-    reports = jax.jit(jax.vmap(jax.vmap(lambda k, x: sample_reports(k, adsb, scen_cfg.dt, x))))(keys, truth)
+    one = lambda k, x: sample_reports(k, adsb, scen_cfg.dt, x)
+    # time-major, as the tracker takes them: (T, n, I, d)
+    reports = jax.jit(jax.vmap(jax.vmap(one, out_axes=1), out_axes=1))(keys, truth)
     jax.block_until_ready(reports)
     model = axis_models(tracker, scen_cfg.dt, adsb.pos_sigma(dim), adsb.vel_sigma(dim))
 
     def ours(keep_cov):
-        out = track_batch(
-            tracker, model, reports.pos, reports.vel, reports.received, chunk=args.chunk, keep_cov=keep_cov
-        )
+        out = track_batch(tracker, model, reports.pos, reports.vel, reports.received, keep_cov=keep_cov)
         return jax.block_until_ready(out)
 
     timings = {}
@@ -70,12 +66,12 @@ def main(argv=None):
             runs.append(time.perf_counter() - t0)
         timings[keep_cov] = (min(runs), compile_s)
         if not keep_cov:
-            estimates = np.asarray(est.mean[..., 0])
+            estimates = np.moveaxis(np.asarray(est.position), 0, 2)  # (n, I, T, d)
 
     # filterpy: the full 6-state filter, state ordered [x, vx, y, vy, z, vz].
-    pos = np.asarray(reports.pos, np.float64)
-    vel = np.asarray(reports.vel, np.float64)
-    rec = np.asarray(reports.received)
+    pos = np.moveaxis(np.asarray(reports.pos, np.float64), 0, 2)  # (n, I, T, d)
+    vel = np.moveaxis(np.asarray(reports.vel, np.float64), 0, 2)
+    rec = np.moveaxis(np.asarray(reports.received), 0, 2)
     k = tracker.order
     nx = dim * k
     F = np.zeros((nx, nx))
@@ -114,7 +110,7 @@ def main(argv=None):
     ours_s, compile_s = timings[False]
     ours_per_s = n / ours_s
     cov_per_s = n / timings[True][0]
-    print(f"scenarios={n} intruders={n_int} reports={T} devices={len(jax.devices())} backend={jax.default_backend()}")
+    print(f"scenarios={n} intruders={n_int} reports={T} backend={jax.default_backend()}")
     print(f"ours: {ours_s * 1e3:.1f} ms ({ours_per_s:,.0f} scenarios/s; compile {compile_s:.1f} s)")
     print(f"ours with covariance history: {timings[True][0] * 1e3:.1f} ms ({cov_per_s:,.0f} scenarios/s)")
     print(f"filterpy: {m} scenarios in {ref_s:.2f} s ({ref_per_s:,.1f} scenarios/s)")

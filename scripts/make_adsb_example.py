@@ -1,6 +1,6 @@
 """Writes adsb_example.csv: a small SYNTHETIC recording in the OpenSky/traffic CSV columns,
 eight aircraft for 20 minutes at 1 Hz around Cincinnati Municipal (KLUK), for the replay
-family's default and its tests. Run: python conf/data/make_adsb_example.py"""
+family's default and its tests. Run: python scripts/make_adsb_example.py"""
 
 import csv
 import math
@@ -31,7 +31,7 @@ for a in range(8):
                      f"{speed / (1852 / 3600):.1f}", f"{math.degrees(psi[k]) % 360:.2f}",
                      f"{climb * 60 / 0.3048 if 150 < z[k] < 3000 else 0:.0f}"])
 rows.sort(key=lambda r: (r[0], r[1]))
-with open(Path(__file__).with_name("adsb_example.csv"), "w", newline="") as f:
+with open(Path(__file__).resolve().parents[1] / "conf" / "data" / "adsb_example.csv", "w", newline="") as f:
     w = csv.writer(f)
     w.writerow(["timestamp", "icao24", "latitude", "longitude", "altitude", "groundspeed", "track", "vertical_rate"])
     w.writerows(rows)
