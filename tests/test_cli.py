@@ -87,3 +87,20 @@ def test_multirun_sweeps_with_basic_and_joblib_launchers(tmp_path, launcher):
     summaries = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in (0, 1)]
     assert [s["seed"] for s in summaries] == [0, 1]
     assert summaries[0]["uavs"] != summaries[1]["uavs"] or summaries[0]["nmac_events"] != summaries[1]["nmac_events"]
+
+
+def test_validate_names_the_bad_field_and_exits_3(tmp_path):
+    from test_problem import base_problem
+
+    good = base_problem()
+    bad = base_problem()
+    bad["vehicles"][0]["initial_state"] = [0.0, 0.0, 50.0, 20.0, 0.0, 0.0]  # inside the no-fly box
+    for name, data in (("good.json", good), ("bad.json", bad)):
+        (tmp_path / name).write_text(json.dumps(data))
+    run = lambda *a: subprocess.run([sys.executable, "-m", "uavjax.cli", "validate", *a], cwd=tmp_path,
+                                    capture_output=True, text=True)
+    ok = run("good.json")
+    assert ok.returncode == 0 and "problem is valid: 2 vehicles" in ok.stdout
+    proc = run("bad.json")
+    assert proc.returncode == 3
+    assert proc.stderr.strip() == "uavjax validate: vehicles[0].initial_state: starts inside static_boxes[0]"

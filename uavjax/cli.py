@@ -1,4 +1,5 @@
-"""The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps)."""
+"""The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps) and
+`uavjax validate PROBLEM.json [PLAN.json]`."""
 
 from __future__ import annotations
 
@@ -11,7 +12,28 @@ commands:
   eval [OVERRIDES]   sample encounters, track intruders, plan, fly and score them
                      (Hydra overrides, e.g. n_scenarios=1024 scenario=encounter_2d;
                      -m for a sweep, --help for Hydra's help, --cfg job to print the config)
+  validate PROBLEM.json [PLAN.json]
+                     check a problem (and a plan for it) against the contract; exit 0
+                     when valid, 3 with one line naming the field when not
 """
+
+
+def validate(args: list[str]) -> None:
+    """`uavjax validate PROBLEM.json [PLAN.json]`."""
+    import verify
+
+    if len(args) not in (1, 2):
+        print("usage: uavjax validate PROBLEM.json [PLAN.json]", file=sys.stderr)
+        raise SystemExit(2)
+    try:
+        problem = verify.load_problem(args[0])
+        if len(args) == 2:
+            verify.load_plan(args[1], problem)
+    except verify.ContractError as e:
+        print(f"uavjax validate: {e}", file=sys.stderr)
+        raise SystemExit(3)
+    what = "problem and plan are" if len(args) == 2 else "problem is"
+    print(f"{what} valid: {len(problem.vehicles)} vehicles, {problem.horizon} steps, {problem.n_boxes} boxes")
 
 
 def conf_dir() -> str:
@@ -82,6 +104,8 @@ def main(argv: list[str] | None = None) -> None:
         from .evaluate_job import run_hydra
 
         run_hydra(args, conf_dir())
+    elif command == "validate":
+        validate(args)
     else:
         print(f"uavjax: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
         raise SystemExit(2)

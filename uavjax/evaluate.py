@@ -77,12 +77,6 @@ class Metrics:
     track_rmse: jax.Array
 
 
-def _events(condition):
-    """Rising edges along axis 0 of a boolean (T+1, ...) array, summed over everything."""
-    before = jnp.concatenate([jnp.zeros_like(condition[:1]), condition[:-1]])
-    return jnp.sum(condition & ~before)
-
-
 def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
     """DO-365 Phase I loss of well clear (DAIDALUS WCV_TAUMOD, TCOA = 0).
 
@@ -122,24 +116,42 @@ def evaluate(
     p_i, v_i = scenario.intruder[..., :dim], scenario.intruder[..., dim:]  # (T+1, I, d)
     pair = scenario.uav_active[:, None] & scenario.intruder_active[None, :]  # (C, I)
 
-    rel = p_u[:, :, None] - p_i[:, None]  # (T+1, C, I, d)
-    rel_v = v_u[:, :, None] - v_i[:, None]
-    horiz = safe_norm(rel[..., :2])
-    vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz)
-    nmac = (horiz < safety.nmac_horizontal) & (vert < safety.nmac_vertical) & pair
-    wcv = well_clear_violation(rel[..., :2], rel_v[..., :2], vert, safety) & pair
-
-    rel_uu = p_u[:, :, None] - p_u[:, None]  # (T+1, C, C, d)
     C = p_u.shape[1]
     uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
-    h_uu = safe_norm(rel_uu[..., :2])
-    v_uu = jnp.abs(rel_uu[..., 2]) if dim == 3 else jnp.zeros_like(h_uu)
 
-    box = jax.vmap(lambda p: signed_box_distance(p[:, None], scenario.box_lo, scenario.box_hi))(p_u)
-    box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], jnp.min(box, 0), inf)
-    pop = jax.vmap(lambda p: signed_box_distance(p[:, None], scenario.popup_lo, scenario.popup_hi))(p_u)
-    revealed = jnp.arange(p_u.shape[0])[:, None, None] >= scenario.popup_reveal[None, None]
-    pop = jnp.min(jnp.where(revealed, pop, inf), 0)
+    def separations(pu, vu, pi, vi, t):
+        """At one step: distances (C, I) to intruders, (C, C) between UAVs, (C, B) and
+        (C, P) signed to boxes and revealed pop-ups; NMAC and WCV flags (C, I)."""
+        rel, rel_v = pu[:, None] - pi[None], vu[:, None] - vi[None]
+        horiz = safe_norm(rel[..., :2])
+        vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz)
+        nmac = (horiz < safety.nmac_horizontal) & (vert < safety.nmac_vertical) & pair
+        wcv = well_clear_violation(rel[..., :2], rel_v[..., :2], vert, safety) & pair
+        rel_uu = pu[:, None] - pu[None]
+        h_uu = safe_norm(rel_uu[..., :2])
+        v_uu = jnp.abs(rel_uu[..., 2]) if dim == 3 else jnp.zeros_like(h_uu)
+        box = signed_box_distance(pu[:, None], scenario.box_lo, scenario.box_hi)
+        pop = signed_box_distance(pu[:, None], scenario.popup_lo, scenario.popup_hi)
+        pop = jnp.where(t >= scenario.popup_reveal[None], pop, inf)
+        return (horiz, vert, h_uu, v_uu, box, pop), nmac, wcv
+
+    # One scan over time keeps the (C, I) pair quantities of a step in registers instead
+    # of materialising (T+1, C, I) arrays once per statistic.
+    def step(carry, inputs):
+        lowest, nmac_before, wcv_before, n_nmac, n_wcv = carry
+        now, nmac, wcv = separations(*inputs)
+        lowest = jax.tree_util.tree_map(jnp.minimum, lowest, now)
+        n_nmac = n_nmac + jnp.sum(nmac & ~nmac_before)  # events: entries into the condition
+        n_wcv = n_wcv + jnp.sum(wcv & ~wcv_before)
+        return (lowest, nmac, wcv, n_nmac, n_wcv), None
+
+    steps = jnp.arange(p_u.shape[0])
+    shapes, flag, _ = jax.eval_shape(separations, p_u[0], v_u[0], p_i[0], v_i[0], 0)
+    start = (jax.tree_util.tree_map(lambda s: jnp.full(s.shape, inf, s.dtype), shapes),
+             jnp.zeros(flag.shape, bool), jnp.zeros(flag.shape, bool), 0, 0)
+    (lowest, _, _, n_nmac, n_wcv), _ = jax.lax.scan(step, start, (p_u, v_u, p_i, v_i, steps))
+    horiz, vert, h_uu, v_uu, box, pop = lowest
+    box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], box, inf)
     pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
 
     at_goal = safe_norm(p_u - scenario.uav_goal[None]) <= cfg.vehicle.goal_tolerance  # (T+1, C)
@@ -162,14 +174,14 @@ def evaluate(
         return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)
 
     return Metrics(
-        min_horizontal=jnp.where(pair, jnp.min(horiz, 0), inf),
-        min_vertical=jnp.where(pair, jnp.min(vert, 0), inf),
-        min_horizontal_uav=jnp.where(uu, jnp.min(h_uu, 0), inf),
-        min_vertical_uav=jnp.where(uu, jnp.min(v_uu, 0), inf),
+        min_horizontal=jnp.where(pair, horiz, inf),
+        min_vertical=jnp.where(pair, vert, inf),
+        min_horizontal_uav=jnp.where(uu, h_uu, inf),
+        min_vertical_uav=jnp.where(uu, v_uu, inf),
         box_distance=box,
         popup_distance=pop,
-        nmac=_events(nmac),
-        well_clear_loss=_events(wcv),
+        nmac=n_nmac,
+        well_clear_loss=n_wcv,
         arrival_step=arrival,
         path_length=jnp.where(scenario.uav_active, length, 0.0),
         fuel=jnp.where(scenario.uav_active, fuel, 0.0),

@@ -183,6 +183,12 @@ def _count_mask(key, count_range, size):
     return jnp.arange(size) < n
 
 
+def _random_step(key, window, horizon, shape=()):
+    """A step drawn uniformly from a window given as fractions of the horizon."""
+    lo = int(window[0] * horizon)
+    return jax.random.randint(key, shape, lo, max(int(window[1] * horizon), lo + 1))
+
+
 def _uniform(key, rng, shape=()):
     return jax.random.uniform(key, shape, minval=rng[0], maxval=rng[1])
 
@@ -264,8 +270,7 @@ def _sample_intruders(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active)
     def one(k):
         ks = jax.random.split(k, 9)
         target = jax.random.categorical(ks[0], jnp.where(uav_active, 0.0, -jnp.inf))
-        lo, hi = cfg.encounter_window
-        step = jax.random.randint(ks[1], (), int(lo * T), max(int(hi * T), int(lo * T) + 1))
+        step = _random_step(ks[1], cfg.encounter_window, T)
         start, goal = uav_state[target, :dim], uav_goal[target]
         leg = goal - start
         length = jnp.linalg.norm(leg)
@@ -331,10 +336,7 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
     points_active = jnp.concatenate([uav_active, uav_active])
     box_lo, box_hi, box_active = _sample_boxes(k_box, cfg, cfg.n_boxes, points, points_active)
     pop_lo, pop_hi, pop_active = _sample_boxes(k_pop, cfg, cfg.n_popups, points, points_active)
-    lo, hi = cfg.popup_reveal
-    reveal = jax.random.randint(
-        k_rev, (cfg.n_popups[1],), int(lo * cfg.horizon), max(int(hi * cfg.horizon), int(lo * cfg.horizon) + 1)
-    )
+    reveal = _random_step(k_rev, cfg.popup_reveal, cfg.horizon, (cfg.n_popups[1],))
     if cfg.family == "replay":
         intruder, intruder_active = _replay_intruders(k_int, cfg)
     else:

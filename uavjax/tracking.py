@@ -4,11 +4,13 @@ Constant-velocity (CV) and constant-acceleration (CA) models in 2-D and 3-D. Pro
 noise is white acceleration (CV) or white jerk (CA) of spectral density q, independent
 per axis, and ADS-B noise is independent per axis (a circular horizontal error, a
 separate vertical one). With both block-diagonal by axis, the d-axis filter factors
-EXACTLY into d independent filters of k = 2 (CV) or 3 (CA) states: we run those, which
-keeps the working set small (the test compares with filterpy's full 2d- or 3d-state filter).
+EXACTLY into d filters of k = 2 (CV) or 3 (CA) states; x and y, with equal noise and
+the same reports, even share one covariance. The tests compare with filterpy's full
+2d- or 3d-state filter.
 
-Missing reports skip the update (masked update); covariance updates use the Joseph
-form and are symmetrised, so they stay symmetric positive definite.
+Missing reports skip the update (masked update). Covariances are symmetric by
+construction and updated in a cancellation-free form, so they stay positive definite.
+Everything is time-major, (T, ..., d), like `Scenario.intruder`.
 """
 
 from __future__ import annotations
@@ -148,18 +150,18 @@ def prior_cov(cfg: TrackerConfig) -> jax.Array:
 # per step, and entries that are structurally zero (Python 0) drop out at trace time.
 
 
-def _matmul(a, b):
-    out = []
-    for row in a:
-        out.append([])
-        for j in range(len(b[0])):
-            terms = [r * b[l][j] for l, r in enumerate(row) if not _is_zero(r) and not _is_zero(b[l][j])]
-            out[-1].append(sum(terms[1:], terms[0]) if terms else 0)
-    return out
-
-
 def _is_zero(v):
     return isinstance(v, (int, float)) and v == 0
+
+
+def _dot(u, v):
+    """Σ u_i v_i over the pairs where neither is a structural zero (0 when none is left)."""
+    terms = [a * b for a, b in zip(u, v) if not (_is_zero(a) or _is_zero(b))]
+    return sum(terms[1:], terms[0]) if terms else 0
+
+
+def _matmul(a, b):
+    return [[_dot(row, col) for col in zip(*b)] for row in a]
 
 
 def _transpose(a):
@@ -220,12 +222,11 @@ def _gain_and_update(R, P, received):
     K = [[jnp.where(received, v, 0.0) for v in row] for row in K]
     IKH = [[(1 if i == j else 0) - (K[i][j] if j < m else 0) for j in range(k)] for i in range(k)]
     A = _matmul(IKH, P)
-    dot = lambda u, v: sum(a * b for a, b in zip(u, v) if not (_is_zero(a) or _is_zero(b)))
     P_new = [[None] * k for _ in range(k)]
     for i in range(k):
         for j in range(i, k):
             noise = sum(K[i][l] * R[l][l] * K[j][l] for l in range(m))
-            P_new[i][j] = P_new[j][i] = dot(A[i], IKH[j]) + noise
+            P_new[i][j] = P_new[j][i] = _dot(A[i], IKH[j]) + noise
     return K, P_new
 
 
@@ -333,6 +334,10 @@ def position_sigma(cov) -> jax.Array:
 
 
 def lookahead_position(model: AxisModel, track_: Track, steps: int) -> jax.Array:
-    """Position predicted `steps` ahead from every filtered estimate: (T, ..., d) m."""
-    row = np.linalg.matrix_power(model.F, steps)[0]
-    return jnp.sum(jnp.asarray(row, track_.mean.dtype) * track_.mean, axis=-1)
+    """Position predicted `steps` ahead from every filtered estimate, p + v τ (+ a τ²/2)
+    with τ = steps · dt (row 0 of F^steps): (T, ..., d) m."""
+    tau = steps * model.dt
+    ahead = track_.position + tau * track_.velocity
+    if track_.acceleration is not None:
+        ahead = ahead + 0.5 * tau**2 * track_.acceleration
+    return ahead

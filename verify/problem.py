@@ -199,6 +199,15 @@ def _inside(point: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
     return bool(np.all(point > lo) and np.all(point < hi))
 
 
+def _check_header(d: Any, kind: str) -> None:
+    """The schema version, and the kind of document when it says."""
+    version = _get(d, "schema_version", "")
+    if version != SCHEMA_VERSION:
+        raise ContractError("schema_version", f"must be {SCHEMA_VERSION}, got {version!r}")
+    if d.get("kind", kind) != kind:
+        raise ContractError("kind", f"must be {kind!r}, got {d['kind']!r}")
+
+
 # ---------------------------------------------------------------- Problem <-> dict
 
 
@@ -235,12 +244,7 @@ def _vehicle_from_dict(d: dict, path: str, dim: int) -> Vehicle:
 
 def problem_from_dict(d: Any) -> Problem:
     """Validate a JSON-like dict and build a Problem; raises ContractError naming the field."""
-    version = _get(d, "schema_version", "")
-    if version != SCHEMA_VERSION:
-        raise ContractError("schema_version", f"must be {SCHEMA_VERSION}, got {version!r}")
-    kind = d.get("kind", "problem")
-    if kind != "problem":
-        raise ContractError("kind", f"must be 'problem', got {kind!r}")
+    _check_header(d, "problem")
     dim = _number(_get(d, "dim", ""), "dim", integer=True)
     if dim not in (2, 3):
         raise ContractError("dim", f"must be 2 or 3, got {dim}")
@@ -373,12 +377,7 @@ def problem_to_dict(problem: Problem) -> dict:
 
 def plan_from_dict(d: Any, problem: Problem | None = None) -> Plan:
     """Validate a JSON-like dict into a Plan; with `problem`, shapes are checked against it."""
-    version = _get(d, "schema_version", "")
-    if version != SCHEMA_VERSION:
-        raise ContractError("schema_version", f"must be {SCHEMA_VERSION}, got {version!r}")
-    kind = d.get("kind", "plan")
-    if kind != "plan":
-        raise ContractError("kind", f"must be 'plan', got {kind!r}")
+    _check_header(d, "plan")
     states = _array(_get(d, "states", ""), "states", (None, None, None))
     n_vehicles, n_steps1, n_state = states.shape
     if n_state not in (4, 6):
