@@ -90,8 +90,9 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
-def _fingerprint(setup, seed: int, chunk: int) -> str:
-    return hashlib.sha1(f"{setup!r}|{seed}|{chunk}".encode()).hexdigest()[:10]
+def _fingerprint(*identity) -> str:
+    """Names the chunks of one configuration, so a resumed run never mixes in another's."""
+    return hashlib.sha1("|".join(map(repr, identity)).encode()).hexdigest()[:10]
 
 
 def run(cfg) -> dict:
@@ -120,7 +121,7 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
     chunk_dir.mkdir(exist_ok=True)
     chunk = min(chunk_size, n_scenarios)
     n_keep = min(plot_scenarios, chunk) if plot else 0
-    tag = _fingerprint(setup, seed, chunk)
+    tag = _fingerprint(setup, seed, chunk, n_keep)
     key = jax.random.key(seed)
     starts = list(range(0, n_scenarios, chunk))
     compiled, compile_s, run_s, computed = None, 0.0, 0.0, 0

@@ -33,6 +33,7 @@ class Setup:
         self.adsb.channel(self.scenario.dt)
 
     def axis_model(self):
+        """The tracker's per-axis model, its report noise taken from the ADS-B model."""
         dim = self.scenario.dim
         return axis_models(self.tracking, self.scenario.dt, self.adsb.pos_sigma(dim), self.adsb.vel_sigma(dim))
 
@@ -40,7 +41,8 @@ class Setup:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Outcome:
-    """What one scenario's evaluation produced (leading batch axes when batched)."""
+    """What one scenario's evaluation produced (leading batch axes when batched);
+    reports and track are time-major per scenario, (T+1, I, ...), like Scenario.intruder."""
 
     scenario: Scenario
     reports: Reports
