@@ -287,9 +287,9 @@ def print_summary(s: dict, console) -> None:
     pct = lambda a, b: f"{a} ({100 * a / b:.1f} %)" if b else str(a)
     n = s["n_scenarios"]
     t.add_row("UAVs / intruders", f"{s['uavs']} / {s['intruders']}")
-    t.add_row("NMAC events (scenarios)", f"{s['nmac_events']} ({pct(s['scenarios_with_nmac'], n)})")
-    t.add_row("loss of well clear events (scenarios)",
-              f"{s['well_clear_loss_events']} ({pct(s['scenarios_with_well_clear_loss'], n)})")
+    t.add_row("NMAC events", f"{s['nmac_events']} in {pct(s['scenarios_with_nmac'], n)} scenarios")
+    t.add_row("loss of well clear events",
+              f"{s['well_clear_loss_events']} in {pct(s['scenarios_with_well_clear_loss'], n)} scenarios")
     sep = s["min_horizontal_separation_m"]
     if sep:
         t.add_row("min horizontal separation p5 / median", f"{sep['p5']:.0f} m / {sep['median']:.0f} m")
