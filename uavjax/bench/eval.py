@@ -53,7 +53,8 @@ def main(argv=None):
     ref_per_s = args.reference / (time.perf_counter() - t0)
     print(f"reference (one scenario per call): {ref_per_s:,.1f} scenarios/s (compile {ref_compile:.1f} s)")
     largest = max(results)
-    ours, compile_s = results[largest]
+    ours = results[largest][0]
+    compile_s = max(c for _, c in results.values())  # later sizes reuse the compiled chunk
     sizes = " ".join(f"per_s_{n}={results[n][0]:.0f}" for n in sorted(results))
     print(f"ratio={ours / ref_per_s:.1f} ours_per_s={ours:.0f} ref_per_s={ref_per_s:.1f} compile_s={compile_s:.1f} {sizes}")
 

@@ -1,0 +1,26 @@
+"""The benchmarks still run and end with their key=value line (tiny sizes; no timing asserted)."""
+
+import jax
+
+from uavjax.bench import eval as eval_bench
+from uavjax.bench import tracking as tracking_bench
+
+
+def last_line(capsys):
+    return capsys.readouterr().out.strip().splitlines()[-1]
+
+
+def test_tracking_bench_matches_filterpy_and_reports_a_ratio(capsys):
+    with jax.enable_x64(False):  # the benchmark's own setting: float32
+        tracking_bench.main(["--scenarios", "30", "--reference", "10", "--repeats", "1"])
+    line = last_line(capsys)
+    assert line.startswith("ratio=")
+    fields = dict(kv.split("=") for kv in line.split())
+    assert float(fields["max_err_m"]) < 1e-3
+
+
+def test_eval_bench_reports_a_ratio(capsys):
+    with jax.enable_x64(False):
+        eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2"])
+    line = last_line(capsys)
+    assert line.startswith("ratio=") and "per_s_8=" in line
