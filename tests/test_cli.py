@@ -103,3 +103,27 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path):
     proc = run("bad.json")
     assert proc.returncode == 3
     assert proc.stderr.strip() == "uavjax validate: vehicles[0].initial_state: starts inside static_boxes[0]"
+
+
+def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
+    import glob
+    import signal
+    import time
+
+    args = ["eval", "n_scenarios=4096", "chunk_size=256", "scenario.horizon=40", "progress=false", "plot=false",
+            "hydra.run.dir=run"]
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    proc = subprocess.Popen([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz"))) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    saved = len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz")))
+    assert 2 <= saved < 16 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(err.split())
+    again = subprocess.run([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    summary = json.loads((tmp_path / "run/summary.json").read_text())
+    assert summary["timing"]["scenarios_computed"] == 4096 - 256 * saved
