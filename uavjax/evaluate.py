@@ -81,18 +81,18 @@ def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
     """DO-365 Phase I loss of well clear (DAIDALUS WCV_TAUMOD, TCOA = 0).
 
     rel_pos, rel_vel: (..., 2) horizontal relative position (m) and velocity (m/s);
-    vertical: (...,) |Δz| m. Horizontal WCV: r <= DMOD, or converging with modified tau
-    (DMOD² - r²) / (s·v) <= tau* and horizontal miss distance at CPA <= HMD*.
+    vertical: (...,) |Δz| m. Horizontal WCV: r <= DMOD, or converging (s·v < 0) with
+    modified tau (DMOD² - r²) / (s·v) <= tau* and horizontal miss distance at CPA,
+    hmd² = r² - (s·v)²/|v|², <= HMD*². Both tests are multiplied out (s·v < 0, |v|² > 0)
+    so that no division or square root is needed.
     """
-    d = cfg.well_clear_horizontal
+    d2 = cfg.well_clear_horizontal**2
     r2 = jnp.sum(rel_pos**2, -1)
     sv = jnp.sum(rel_pos * rel_vel, -1)
     vv = jnp.sum(rel_vel**2, -1)
-    converging = sv < 0
-    tau_mod = jnp.where(converging, (d**2 - r2) / jnp.where(converging, sv, -1.0), -1.0)
-    t_cpa = jnp.where(vv > 0, -sv / jnp.where(vv > 0, vv, 1.0), 0.0)
-    hmd = safe_norm(rel_pos + t_cpa[..., None] * rel_vel)
-    horizontal = (r2 <= d**2) | (converging & (tau_mod >= 0) & (tau_mod <= cfg.well_clear_tau) & (hmd <= d))
+    soon = r2 - d2 <= -cfg.well_clear_tau * sv
+    near_miss = r2 * vv - sv**2 <= d2 * vv
+    horizontal = (r2 <= d2) | ((sv < 0) & soon & near_miss)
     return horizontal & (vertical <= cfg.well_clear_vertical)
 
 
@@ -120,20 +120,21 @@ def evaluate(
     uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
 
     def separations(pu, vu, pi, vi, t):
-        """At one step: distances (C, I) to intruders, (C, C) between UAVs, (C, B) and
-        (C, P) signed to boxes and revealed pop-ups; NMAC and WCV flags (C, I)."""
+        """At one step: squared horizontal and vertical distances (C, I) to intruders and
+        (C, C) between UAVs, signed distances (C, B) and (C, P) to boxes and revealed
+        pop-ups; NMAC and WCV flags (C, I)."""
         rel, rel_v = pu[:, None] - pi[None], vu[:, None] - vi[None]
-        horiz = safe_norm(rel[..., :2])
-        vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz)
-        nmac = (horiz < safety.nmac_horizontal) & (vert < safety.nmac_vertical) & pair
+        horiz2 = jnp.sum(rel[..., :2] ** 2, -1)  # squared: the root is taken once, of the minimum
+        vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz2)
+        nmac = (horiz2 < safety.nmac_horizontal**2) & (vert < safety.nmac_vertical) & pair
         wcv = well_clear_violation(rel[..., :2], rel_v[..., :2], vert, safety) & pair
         rel_uu = pu[:, None] - pu[None]
-        h_uu = safe_norm(rel_uu[..., :2])
-        v_uu = jnp.abs(rel_uu[..., 2]) if dim == 3 else jnp.zeros_like(h_uu)
+        h2_uu = jnp.sum(rel_uu[..., :2] ** 2, -1)
+        v_uu = jnp.abs(rel_uu[..., 2]) if dim == 3 else jnp.zeros_like(h2_uu)
         box = signed_box_distance(pu[:, None], scenario.box_lo, scenario.box_hi)
         pop = signed_box_distance(pu[:, None], scenario.popup_lo, scenario.popup_hi)
         pop = jnp.where(t >= scenario.popup_reveal[None], pop, inf)
-        return (horiz, vert, h_uu, v_uu, box, pop), nmac, wcv
+        return (horiz2, vert, h2_uu, v_uu, box, pop), nmac, wcv
 
     # One scan over time keeps the (C, I) pair quantities of a step in registers instead
     # of materialising (T+1, C, I) arrays once per statistic.
@@ -150,7 +151,8 @@ def evaluate(
     start = (jax.tree_util.tree_map(lambda s: jnp.full(s.shape, inf, s.dtype), shapes),
              jnp.zeros(flag.shape, bool), jnp.zeros(flag.shape, bool), 0, 0)
     (lowest, _, _, n_nmac, n_wcv), _ = jax.lax.scan(step, start, (p_u, v_u, p_i, v_i, steps))
-    horiz, vert, h_uu, v_uu, box, pop = lowest
+    horiz2, vert, h2_uu, v_uu, box, pop = lowest
+    horiz, h_uu = jnp.sqrt(horiz2), jnp.sqrt(h2_uu)
     box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], box, inf)
     pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
 
