@@ -127,3 +127,13 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     assert again.returncode == 0, again.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())
     assert summary["timing"]["scenarios_computed"] == 4096 - 256 * saved
+
+
+def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
+    proc = uavjax_eval("n_scenarios=8", "scenario.horizon=20", "scenario.n_intruders=[0,0]",
+                       "scenario.n_boxes=[0,0]", "scenario.n_popups=[0,0]", "progress=false",
+                       "hydra.run.dir=run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "run/summary.json").read_text())
+    assert summary["intruders"] == 0 and summary["nmac_events"] == 0
+    assert summary["min_horizontal_separation_m"] is None and (tmp_path / "run/eval.png").exists()

@@ -189,7 +189,8 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
 
 
 def _finite_min(a: np.ndarray, axes) -> np.ndarray:
-    return np.min(a, axis=axes) if a.size else np.full(a.shape[0], np.inf)
+    """Per scenario minimum; +inf where there is nothing (no intruder, no box)."""
+    return np.min(a, axis=axes, initial=np.inf)
 
 
 def scenario_rows(r: dict) -> list[dict]:

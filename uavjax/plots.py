@@ -52,7 +52,7 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
     ax = axes[n_keep]
-    minimum = np.min(results["m_min_horizontal"], axis=(1, 2))
+    minimum = np.min(results["m_min_horizontal"], axis=(1, 2), initial=np.inf)
     minimum = minimum[np.isfinite(minimum)]
     if minimum.size:
         bins = np.logspace(np.log10(max(minimum.min(), 1.0)), np.log10(minimum.max() + 1), 40)
