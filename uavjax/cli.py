@@ -47,7 +47,8 @@ def conf_dir() -> str:
         return str(Path(__file__).resolve().parents[1] / "conf")
 
 
-def _fail(message: str, code: int = 2):
+def fail(message: str, code: int = 2):
+    """One line of error and a non-zero exit: how `uavjax eval` reports bad input."""
     print(f"uavjax eval: error: {message}", file=sys.stderr)
     raise SystemExit(code)
 
@@ -87,7 +88,7 @@ def _precheck(args: list[str]) -> None:
         with initialize_config_dir(config_dir=conf_dir(), version_base=None):
             cfg = compose(config_name="eval", overrides=overrides)
     except (HydraException, OmegaConfBaseException) as e:
-        _fail(_one_line(e))
+        fail(_one_line(e))
     from .evaluate_job import build_setup
 
     build_setup(cfg)

@@ -16,21 +16,18 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from verify import write_atomic
+
 from .adsb import RecordingError
+from .cli import fail
 from .config import register, to_static
 from .evaluate import SafetyConfig
 from .scenario import ScenarioConfig
-
-
-def _fail(message: str):
-    print(f"uavjax eval: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def build_setup(cfg):
@@ -65,7 +62,7 @@ def build_setup(cfg):
 
             recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
     except (ValueError, TypeError, ContractError, RecordingError) as e:
-        _fail(str(e).splitlines()[0])
+        fail(str(e).splitlines()[0])
     return setup
 
 
@@ -75,19 +72,6 @@ def run_hydra(args: list[str], config_dir: str) -> None:
     register()
     sys.argv = ["uavjax eval", *args]
     hydra.main(config_path=config_dir, config_name="eval", version_base=None)(run)()
-
-
-def _atomic(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _fingerprint(*identity) -> str:
@@ -156,7 +140,7 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
                         scenario, flight = keep
                         part.update({f"s_{k}": v for k, v in vars(scenario).items()})
                         part["f_states"] = flight.states
-                    _atomic(path, lambda f, part=part: np.savez(f, **part))
+                    write_atomic(path, lambda f, part=part: np.savez(f, **part))
                     parts.append(part)
                 bar.update(task, completed=min(start + chunk, n_scenarios))
     except KeyboardInterrupt:
@@ -177,7 +161,7 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
         "backend": jax.default_backend(),
     }
     write_rows(out_dir / "scenarios.csv", rows)
-    _atomic(out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
+    write_atomic(out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
     if plot and n_keep:
         first = parts[0]
         from .plots import eval_figure
@@ -229,7 +213,7 @@ def write_rows(path: Path, rows: list[dict]) -> None:
     w.writeheader()
     for row in rows:
         w.writerow({k: fmt(v) for k, v in row.items()})
-    _atomic(path, lambda f: f.write(buf.getvalue().encode()))
+    write_atomic(path, lambda f: f.write(buf.getvalue().encode()))
 
 
 def _stat(x: np.ndarray) -> dict | None:

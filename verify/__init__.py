@@ -20,6 +20,7 @@ from .problem import (
     problem_to_dict,
     save_plan,
     save_problem,
+    write_atomic,
     write_json_atomic,
 )
 
@@ -27,5 +28,5 @@ __all__ = [
     "SCHEMA_VERSION", "Box", "ContractError", "Formation", "MovingBox", "Plan", "PopUp", "Problem",
     "Vehicle", "check_plan", "check_problem", "load_plan", "load_problem", "plan_from_dict",
     "plan_to_dict", "problem_from_dict", "problem_to_dict", "save_plan", "save_problem",
-    "write_json_atomic",
+    "write_atomic", "write_json_atomic",
 ]

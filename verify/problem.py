@@ -428,19 +428,24 @@ def plan_to_dict(plan: Plan) -> dict:
 # ---------------------------------------------------------------- files
 
 
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Write JSON to a temporary file beside `path`, then rename: never half a file."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
+def write_atomic(path: str | os.PathLike, write) -> None:
+    """Call `write(binary_file)` on a temporary file beside `path`, then rename it onto
+    `path`: readers see the old file or the whole new one, never half of it."""
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, allow_nan=False)
+        with os.fdopen(fd, "wb") as f:
+            write(f)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """JSON (no NaN or inf) written with `write_atomic`."""
+    write_atomic(path, lambda f: f.write(json.dumps(obj, allow_nan=False).encode()))
 
 
 def _read_json(path: str | os.PathLike) -> Any:
