@@ -1,8 +1,9 @@
-"""The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps) and
-`uavjax validate PROBLEM.json [PLAN.json]`."""
+"""The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps),
+`uavjax validate PROBLEM.json [PLAN.json]` and `uavjax certify PLAN.json --problem PROBLEM.json`."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -15,6 +16,10 @@ commands:
   validate PROBLEM.json [PLAN.json]
                      check a problem (and a plan for it) against the contract; exit 0
                      when valid, 3 with one line naming the field when not
+  certify PLAN.json --problem PROBLEM.json   (or certify BUNDLE.json)
+                     exact feasibility and the optimality gap of a plan; exit 0
+                     certified, 1 violated / infeasible / suboptimal, 2 undecided
+                     within the limits, 3 bad input (certify --help for options)
 """
 
 
@@ -34,6 +39,54 @@ def validate(args: list[str]) -> None:
         raise SystemExit(3)
     what = "problem and plan are" if len(args) == 2 else "problem is"
     print(f"{what} valid: {len(problem.vehicles)} vehicles, {problem.horizon} steps, {problem.n_boxes} boxes")
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors exit 3 (bad input): exit 2 means "undecided" for `certify`."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        print(f"{self.prog}: {message}", file=sys.stderr)
+        raise SystemExit(3)
+
+
+def certify(args: list[str]) -> None:
+    """`uavjax certify PLAN.json --problem PROBLEM.json [options]` (or one bundle file)."""
+    parser = _Parser(prog="uavjax certify", description="Certify a plan: exact feasibility and optimality gap.")
+    parser.add_argument("plan", help="plan JSON, or a bundle JSON holding problem and plan")
+    parser.add_argument("--problem", help="problem JSON (omit for a bundle)")
+    parser.add_argument("--time-limit", type=float, default=60.0, help="seconds for SCIP (default 60)")
+    parser.add_argument("--gap", type=float, default=1e-4, help="relative gap that counts as optimal (default 1e-4)")
+    parser.add_argument("--node-limit", type=int, default=None, help="branch-and-bound nodes per SCIP run")
+    parser.add_argument("--threads", type=int, default=1, help="SCIP concurrent solvers (default 1)")
+    parser.add_argument("--write-model", metavar="PATH", help="also write the MILP (.mps, .lp or .cip)")
+    parser.add_argument("--out", metavar="PATH", help="write the certificate JSON here")
+    parser.add_argument("--json", action="store_true", help="print the certificate JSON instead of a summary")
+    a = parser.parse_args(args)
+    import verify
+
+    def bad(message):
+        print(f"uavjax certify: {message}", file=sys.stderr)
+        raise SystemExit(3)
+
+    try:
+        limits = verify.Limits(time_limit=a.time_limit, gap=a.gap, node_limit=a.node_limit, threads=a.threads)
+        if a.problem is None:
+            problem, plan = verify.load_bundle(a.plan)
+        else:
+            problem = verify.load_problem(a.problem)
+            plan = verify.load_plan(a.plan, problem)
+    except (verify.ContractError, ValueError) as e:
+        bad(e)
+    if a.write_model:
+        if Path(a.write_model).suffix not in (".mps", ".lp", ".cip"):
+            bad(f"--write-model: the file must end in .mps, .lp or .cip, got {a.write_model!r}")
+        verify.write_model(verify.build(problem), a.write_model)
+    cert = verify.certify(problem, plan, limits)
+    if a.out:
+        verify.write_atomic(a.out, lambda f: f.write(cert.to_json(problem).encode()))
+    print(cert.to_json(problem) if a.json else cert.summary())
+    raise SystemExit(cert.exit_code)
 
 
 def conf_dir() -> str:
@@ -107,6 +160,8 @@ def main(argv: list[str] | None = None) -> None:
         run_hydra(args, conf_dir())
     elif command == "validate":
         validate(args)
+    elif command == "certify":
+        certify(args)
     else:
         print(f"uavjax: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
         raise SystemExit(2)

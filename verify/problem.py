@@ -92,12 +92,16 @@ class Vehicle:
 class Formation:
     """Offsets of every vehicle from vehicle 0 (the leader), (C, dim) m (MODELS §6).
 
-    mode "fixed": held at every step (thesis scenario 2); "released": dropped while a
-    danger is sensed (scenario 1).
+    Held as |p_c - p_0 - offset_c| <= tolerance (m) per axis at every step 1..T.
+    mode "fixed": held at every step (thesis scenario 2); "released": not held at
+    `release_steps`, the steps at which a danger is sensed (scenario 1; the planner that
+    builds the Problem decides them from its intrusion detection).
     """
 
     offsets: np.ndarray
     mode: str = "fixed"
+    tolerance: float = 1.0
+    release_steps: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -295,7 +299,14 @@ def problem_from_dict(d: Any) -> Problem:
         mode = _get(raw_formation, "mode", "formation", "fixed")
         if mode not in FORMATION_MODES:
             raise ContractError("formation.mode", f"must be one of {FORMATION_MODES}, got {mode!r}")
-        formation = Formation(offsets, mode)
+        tolerance = _number(_get(raw_formation, "tolerance", "formation", 1.0), "formation.tolerance", ge=0)
+        release = _array(_get(raw_formation, "release_steps", "formation", []), "formation.release_steps",
+                         (None,), dtype=np.int64)
+        if np.any((release < 0) | (release > horizon)):
+            raise ContractError("formation.release_steps", f"must lie in [0, {horizon}]")
+        if release.size and mode != "released":
+            raise ContractError("formation.release_steps", f"only apply with mode 'released', got mode {mode!r}")
+        formation = Formation(offsets, mode, tolerance, tuple(int(t) for t in release))
 
     problem = Problem(
         dim=dim,
@@ -368,7 +379,9 @@ def problem_to_dict(problem: Problem) -> dict:
         "fuel_weight": problem.fuel_weight,
     }
     if problem.formation is not None:
-        out["formation"] = {"offsets": _plain(problem.formation.offsets), "mode": problem.formation.mode}
+        f = problem.formation
+        out["formation"] = {"offsets": _plain(f.offsets), "mode": f.mode, "tolerance": f.tolerance,
+                            "release_steps": list(f.release_steps)}
     return out
 
 
@@ -405,6 +418,9 @@ def check_plan(plan: Plan, problem: Problem) -> None:
     want = (len(problem.vehicles), problem.horizon + 1, 2 * problem.dim)
     if plan.states.shape != want:
         raise ContractError("states", f"must have shape {want} for this problem, got {plan.states.shape}")
+    want = (len(problem.vehicles), problem.horizon, problem.dim)
+    if plan.controls.shape != want:
+        raise ContractError("controls", f"must have shape {want} for this problem, got {plan.controls.shape}")
     if plan.active_face is not None and plan.active_face.shape[1] != problem.n_boxes:
         raise ContractError(
             "active_face", f"axis 1 must count the problem's {problem.n_boxes} boxes, got {plan.active_face.shape[1]}"
@@ -434,6 +450,9 @@ def write_atomic(path: str | os.PathLike, write) -> None:
     folder = os.path.dirname(os.path.abspath(os.fspath(path)))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp's 0600 is for secrets, not results
         with os.fdopen(fd, "wb") as f:
             write(f)
         os.replace(tmp, path)
@@ -472,3 +491,26 @@ def save_plan(path, plan: Plan) -> None:
 
 def load_plan(path, problem: Problem | None = None) -> Plan:
     return plan_from_dict(_read_json(path), problem)
+
+
+def load_bundle(path) -> tuple[Problem, Plan]:
+    """A bundle file: {"schema_version", "kind": "bundle", "problem": {...}, "plan": {...}}."""
+    d = _read_json(path)
+    _check_header(d, "bundle")
+    problem = _nested(lambda: problem_from_dict(_get(d, "problem", "")), "problem")
+    plan = _nested(lambda: plan_from_dict(_get(d, "plan", ""), problem), "plan")
+    return problem, plan
+
+
+def save_bundle(path, problem: Problem, plan: Plan) -> None:
+    write_json_atomic(path, {"schema_version": SCHEMA_VERSION, "kind": "bundle",
+                             "problem": problem_to_dict(problem), "plan": plan_to_dict(plan)})
+
+
+def _nested(load, prefix: str):
+    """Run `load`, naming fields inside the bundle as `prefix.field`."""
+    try:
+        return load()
+    except ContractError as e:
+        path = e.path if e.path.startswith(prefix) else f"{prefix}.{e.path}"
+        raise ContractError(path, e.reason) from None

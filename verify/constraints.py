@@ -1,0 +1,115 @@
+"""What a `Problem`'s constraints ARE, written once for both the MILP (`verify.milp`) and
+the exact checker (`verify.exact`), so the two can never describe different problems.
+
+Conventions (MODELS §1-3, thesis 3.23-3.39; docs/models.md):
+- steps t = 0..T; the state at t = 0 is data; every constraint on states holds at
+  t = 1..T, every constraint on controls at t = 0..T-1;
+- the dynamics per axis: p' = p + a_pv v + b_p f, v' = a_vv v + b_v f (exact zero-order
+  hold of p' = v, v' = (f - D v)/m); the coefficients are exact rationals of the float
+  data when D = 0, else the float64 values of the closed form, taken as exact;
+- H-gon normals are the float64 values [sin 2πh/H, cos 2πh/H], h = 1..H, taken as exact;
+- boxes (static, pop-ups from their reveal step, moving) are inflated by the
+  corner-cutting margin on every side; a vehicle is outside a box when at least one face
+  holds: p_k <= lo_k (face 2k) or p_k >= hi_k (face 2k+1), closed on the boundary;
+- vehicles i < j are separated when |p_i,k - p_j,k| >= separation on at least one axis;
+- arrival: the vehicle reaches its goal (|p_k - g_k| <= goal_tolerance on every axis) at
+  `arrival_step` and holds it until T; the cost of a plan is
+  Σ_vehicles arrival_step + fuel_weight Σ_t Σ_k |f_k| (3.1-3.2, 3.38);
+- v_min, when > 0, holds before arrival only (a vehicle holding its goal may hover);
+- waypoints: each is visited (same per-axis tolerance as the goal) at some step 1..T;
+- a formation holds |p_c,k - p_0,k - offset_c,k| <= tolerance at every step 1..T that is
+  not one of its release steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from .problem import Problem
+
+
+@dataclass(frozen=True)
+class AxisDynamics:
+    """One step of one axis: p' = p + a_pv v + b_p f, v' = a_vv v + b_v f (exact rationals)."""
+
+    a_pv: Fraction
+    a_vv: Fraction
+    b_p: Fraction
+    b_v: Fraction
+
+
+def axis_dynamics(dt: float, mass: float, damping: float) -> AxisDynamics:
+    """Zero-order hold of p' = v, v' = (f - D v)/m over dt (thesis 3.23)."""
+    if damping == 0:
+        dt_, m = Fraction(dt), Fraction(mass)
+        return AxisDynamics(a_pv=dt_, a_vv=Fraction(1), b_p=dt_ * dt_ / (2 * m), b_v=dt_ / m)
+    k = damping / mass
+    one_minus_e = -math.expm1(-k * dt)
+    return AxisDynamics(
+        a_pv=Fraction(one_minus_e / k),
+        a_vv=Fraction(1.0 - one_minus_e),
+        b_p=Fraction((dt - one_minus_e / k) / (k * mass)),
+        b_v=Fraction(one_minus_e / (k * mass)),
+    )
+
+
+def hgon(n_faces: int) -> np.ndarray:
+    """(H, 2) face normals of the speed and force H-gons (thesis 3.30, 3.33)."""
+    angle = 2 * np.pi * np.arange(1, n_faces + 1) / n_faces
+    return np.stack([np.sin(angle), np.cos(angle)], axis=-1)
+
+
+def hgon_axis_extent(n_faces: int, radius: float) -> np.ndarray:
+    """(2,) the largest |x| and |y| inside the H-gon {u: a_h·u <= radius}: at a vertex."""
+    a = hgon(n_faces)
+    b = np.roll(a, -1, axis=0)
+    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    vertices = radius * np.stack([(b[:, 1] - a[:, 1]) / det, (a[:, 0] - b[:, 0]) / det], axis=-1)
+    return np.abs(vertices).max(axis=0) * (1 + 1e-9)  # outward, so a bound stays valid
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One box to stay out of at one step, already inflated by the corner margin.
+
+    kind: "static_box" | "popup" | "moving_box"; index: within its kind's list;
+    plan_index: within the plan's box order (static, pop-ups, moving).
+    """
+
+    kind: str
+    index: int
+    plan_index: int
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def obstacles_at(problem: Problem, t: int, hidden: bool = False) -> list[Obstacle]:
+    """Every box a vehicle must stay out of at step t >= 1 (with `hidden`, also the
+    pop-ups not revealed yet, e.g. to name the faces of a plan)."""
+    m = problem.corner_margin
+    out = []
+    for j, b in enumerate(problem.static_boxes):
+        out.append(Obstacle("static_box", j, j, b.lo - m, b.hi + m))
+    base = len(problem.static_boxes)
+    for j, b in enumerate(problem.popups):
+        if hidden or t >= b.reveal_step:
+            out.append(Obstacle("popup", j, base + j, b.lo - m, b.hi + m))
+    base += len(problem.popups)
+    for j, b in enumerate(problem.moving_boxes):
+        half = b.half_size[t] + m
+        out.append(Obstacle("moving_box", j, base + j, b.center[t] - half, b.center[t] + half))
+    return out
+
+
+def formation_steps(problem: Problem) -> list[int]:
+    """Steps 1..T at which the formation holds (none without a formation)."""
+    f = problem.formation
+    if f is None:
+        return []
+    released = set(f.release_steps) if f.mode == "released" else set()
+    return [t for t in range(1, problem.horizon + 1) if t not in released]
+
