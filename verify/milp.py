@@ -229,12 +229,12 @@ class _Builder:
             row_p, row_v = [], []
             for k in range(dim):
                 lo, hi = bound(max(pl[t, k], p.position_min[k] + self.delta), min(ph[t, k], p.position_max[k] - self.delta))
-                row_p.append(s.addVar(f"p[{c},{t},{k}]", lb=lo, ub=hi))
+                row_p.append(s.addVar(f"p({c},{t},{k})", lb=lo, ub=hi))
                 vlo, vhi = vl[t, k], vh[t, k]
                 if k == 2:
                     vlo, vhi = max(vlo, v.vz_min + dv), min(vhi, v.vz_max - dv)
                 lo, hi = bound(vlo, vhi)
-                row_v.append(s.addVar(f"v[{c},{t},{k}]", lb=lo, ub=hi))
+                row_v.append(s.addVar(f"v({c},{t},{k})", lb=lo, ub=hi))
             pos.append(row_p)
             vel.append(row_v)
         for t in range(T):
@@ -246,20 +246,20 @@ class _Builder:
                     lo, hi = -float(fext[k]), float(fext[k])
                 else:
                     lo, hi = None, None
-                row_f.append(s.addVar(f"f[{c},{t},{k}]", lb=lo, ub=hi))
-                w = s.addVar(f"w[{c},{t},{k}]", lb=0.0, ub=None if hi is None else max(abs(lo), abs(hi)))
-                s.addCons(w - row_f[k] >= 0, name=f"fuel+[{c},{t},{k}]")
-                s.addCons(w + row_f[k] >= 0, name=f"fuel-[{c},{t},{k}]")
+                row_f.append(s.addVar(f"f({c},{t},{k})", lb=lo, ub=hi))
+                w = s.addVar(f"w({c},{t},{k})", lb=0.0, ub=None if hi is None else max(abs(lo), abs(hi)))
+                s.addCons(w - row_f[k] >= 0, name=f"fuel_pos({c},{t},{k})")
+                s.addCons(w + row_f[k] >= 0, name=f"fuel_neg({c},{t},{k})")
                 row_w.append(w)
-                s.addCons(pos[t + 1][k] == pos[t][k] + a_pv * vel[t][k] + b_p * row_f[k], name=f"dyn_p[{c},{t},{k}]")
-                s.addCons(vel[t + 1][k] == a_vv * vel[t][k] + b_v * row_f[k], name=f"dyn_v[{c},{t},{k}]")
+                s.addCons(pos[t + 1][k] == pos[t][k] + a_pv * vel[t][k] + b_p * row_f[k], name=f"dyn_p({c},{t},{k})")
+                s.addCons(vel[t + 1][k] == a_vv * vel[t][k] + b_v * row_f[k], name=f"dyn_v({c},{t},{k})")
             force.append(row_f)
             fuel.append(row_w)
         normals = hgon(v.n_faces)
         for t in range(T):
             for h, (a0, a1) in enumerate(normals):
-                s.addCons(a0 * force[t][0] + a1 * force[t][1] <= v.f_max - df, name=f"force[{c},{t},{h}]")
-                s.addCons(a0 * vel[t + 1][0] + a1 * vel[t + 1][1] <= v.v_max - dv, name=f"speed[{c},{t + 1},{h}]")
+                s.addCons(a0 * force[t][0] + a1 * force[t][1] <= v.f_max - df, name=f"force({c},{t},{h})")
+                s.addCons(a0 * vel[t + 1][0] + a1 * vel[t + 1][1] <= v.v_max - dv, name=f"speed({c},{t + 1},{h})")
         m.position.append(pos)
         m.velocity.append(vel)
         m.force.append(force)
@@ -286,8 +286,8 @@ class _Builder:
         v, T = p.vehicles[c], p.horizon
         tol = v.goal_tolerance - self.delta
         if self.f.arrival == "per_step":
-            b = [s.addVar(f"arrive[{c},{t}]", vtype="B") for t in range(T + 1)]
-            s.addCons(quicksum(b) == 1, name=f"arrive_once[{c}]")
+            b = [s.addVar(f"arrive({c},{t})", vtype="B") for t in range(T + 1)]
+            s.addCons(quicksum(b) == 1, name=f"arrive_once({c})")
             reached = [quicksum(b[: t + 1]) for t in range(T + 1)]
             m.arrival.append(b)
         else:
@@ -297,10 +297,10 @@ class _Builder:
                 if not all(ok[t:]):
                     reached.append(0)  # the goal is out of reach at t or later: not arrived yet
                     continue
-                reached.append(s.addVar(f"reached[{c},{t}]", vtype="B", lb=1.0 if t == T else 0.0))
+                reached.append(s.addVar(f"reached({c},{t})", vtype="B", lb=1.0 if t == T else 0.0))
             for t in range(1, T + 1):
                 if not isinstance(reached[t - 1], int):
-                    s.addCons(reached[t] - reached[t - 1] >= 0, name=f"hold[{c},{t}]")
+                    s.addCons(reached[t] - reached[t - 1] >= 0, name=f"hold({c},{t})")
         m.reached.append(reached)
         for t in range(T + 1):
             if isinstance(reached[t], int):
@@ -310,7 +310,7 @@ class _Builder:
                     continue
                 if t == 0 and self.f.reach:
                     continue  # reachable at step 0 means the start already lies in the window
-                s.addCons(e <= self.big_m(hi) * (1 - reached[t]), name=f"goal[{c},{t},{n}]")
+                s.addCons(e <= self.big_m(hi) * (1 - reached[t]), name=f"goal({c},{t},{n})")
 
     def min_speed(self, c: int):
         p, s = self.p, self.s
@@ -324,10 +324,10 @@ class _Builder:
             vel = self.m.velocity[c][t]
             zs = []
             for h, (a0, a1) in enumerate(hgon(v.n_faces)):
-                z = s.addVar(f"vmin[{c},{t},{h}]", vtype="B")
-                s.addCons(v.v_min + dv - a0 * vel[0] - a1 * vel[1] <= big * (1 - z), name=f"vmin[{c},{t},{h}]")
+                z = s.addVar(f"vmin({c},{t},{h})", vtype="B")
+                s.addCons(v.v_min + dv - a0 * vel[0] - a1 * vel[1] <= big * (1 - z), name=f"vmin({c},{t},{h})")
                 zs.append((h, z))
-            s.addCons(quicksum(z for _, z in zs) + self.m.reached[c][t] >= 1, name=f"vmin_any[{c},{t}]")
+            s.addCons(quicksum(z for _, z in zs) + self.m.reached[c][t] >= 1, name=f"vmin_any({c},{t})")
             self.m.min_speed[(c, t)] = zs
 
     def waypoints(self, c: int):
@@ -340,14 +340,14 @@ class _Builder:
                 terms = self.window_terms(c, t, point, tol)
                 if self.f.reach and any(lo > 0 for _, lo, _ in terms):
                     continue
-                u = s.addVar(f"visit[{c},{w},{t}]", vtype="B")
+                u = s.addVar(f"visit({c},{w},{t})", vtype="B")
                 for n, (e, lo, hi) in enumerate(terms):
                     if not (self.f.reach and hi <= 0):
-                        s.addCons(e <= self.big_m(hi) * (1 - u), name=f"visit[{c},{w},{t},{n}]")
+                        s.addCons(e <= self.big_m(hi) * (1 - u), name=f"visit({c},{w},{t},{n})")
                 visits.append((t, u))
             if not visits:
                 raise _Infeasible(f"vehicles[{c}].waypoints[{w}]: out of reach at every step")
-            s.addCons(quicksum(u for _, u in visits) >= 1, name=f"visit_once[{c},{w}]")
+            s.addCons(quicksum(u for _, u in visits) >= 1, name=f"visit_once({c},{w})")
             self.m.visits[(c, w)] = visits
 
     def obstacles(self):
@@ -364,7 +364,7 @@ class _Builder:
                     for k in range(p.dim):
                         terms.append((2 * k, pos[k] - lo[k], pl[t, k] - lo[k], ph[t, k] - lo[k], lo[k]))
                         terms.append((2 * k + 1, hi[k] - pos[k], hi[k] - ph[t, k], hi[k] - pl[t, k], hi[k]))
-                    name = f"{ob.kind}[{ob.index}].vehicle[{c}].step[{t}]"
+                    name = f"{ob.kind}({ob.index}).vehicle({c}).step({t})"
                     try:
                         faces = self.disjunction(name, terms)
                     except _Infeasible:
@@ -390,9 +390,9 @@ class _Builder:
         b1 = {face: b for face, b, _ in f1 if not isinstance(b, int)}
         for k in range(self.p.dim):
             if hi1[k] - lo0[k] > step[k] and 2 * k in b0 and 2 * k + 1 in b1:
-                self.s.addCons(b0[2 * k] + b1[2 * k + 1] <= 1, name=f"{name}.jump{k}+")
+                self.s.addCons(b0[2 * k] + b1[2 * k + 1] <= 1, name=f"{name}.jump{k}_up")
             if hi0[k] - lo1[k] > step[k] and 2 * k + 1 in b0 and 2 * k in b1:
-                self.s.addCons(b0[2 * k + 1] + b1[2 * k] <= 1, name=f"{name}.jump{k}-")
+                self.s.addCons(b0[2 * k + 1] + b1[2 * k] <= 1, name=f"{name}.jump{k}_down")
 
     def vehicle_separation(self):
         p = self.p
@@ -416,7 +416,7 @@ class _Builder:
                         dlo, dhi = pli[t, k] - phj[t, k], phi[t, k] - plj[t, k]
                         terms.append((2 * k, pi[k] - pj[k] + sep, dlo + sep, dhi + sep, sep))
                         terms.append((2 * k + 1, sep - pi[k] + pj[k], sep - dhi, sep - dlo, sep))
-                    name = f"separation.vehicles[{i},{j}].step[{t}]"
+                    name = f"separation.vehicles({i},{j}).step({t})"
                     try:
                         faces = self.disjunction(name, terms)
                     except _Infeasible:
@@ -434,8 +434,8 @@ class _Builder:
             for c in range(1, len(p.vehicles)):
                 pos, off = self.m.position[c][t], p.formation.offsets[c]
                 for k in range(p.dim):
-                    self.s.addCons(pos[k] - lead[k] - off[k] <= tol, name=f"formation[{c},{t},{k}]+")
-                    self.s.addCons(pos[k] - lead[k] - off[k] >= -tol, name=f"formation[{c},{t},{k}]-")
+                    self.s.addCons(pos[k] - lead[k] - off[k] <= tol, name=f"formation_upper({c},{t},{k})")
+                    self.s.addCons(pos[k] - lead[k] - off[k] >= -tol, name=f"formation_lower({c},{t},{k})")
 
     def objective(self):
         p, m = self.p, self.m

@@ -20,7 +20,7 @@ from pyscipopt import SCIP_PARAMSETTING
 
 from .exact import simulate
 from .milp import TIGHT, Milp, build, plan_values, solution_plan
-from .problem import Plan, Problem
+from .problem import Plan, Problem, check_plan
 
 DECIDED = ("optimal", "gap_limit")
 _STATUS = {"optimal": "optimal", "infeasible": "infeasible", "timelimit": "time_limit", "nodelimit": "node_limit",
@@ -116,6 +116,7 @@ def warm_start(milp: Milp, plan: Plan, kind: str = "full") -> WarmStart:
     """
     if kind not in ("full", "controls", "discrete"):
         raise ValueError(f"warm_start kind: must be 'full', 'controls' or 'discrete', got {kind!r}")
+    check_plan(plan, milp.problem)
     s = milp.scip
     values = plan_values(milp, plan, controls=kind != "discrete", discrete=kind != "controls")
     if kind == "full":
@@ -253,6 +254,7 @@ def repair(problem: Problem, plan: Plan, tighten: float = 1e-3) -> tuple[Plan | 
     tightened by δ = `tighten` m, and the plan re-derived from the LP's controls; the exact
     check of the result is up to the caller (`verify.exact.check`).
     """
+    check_plan(plan, problem)
     milp = build(problem, dataclasses.replace(TIGHT, tighten=tighten))
     if milp.infeasible:
         return None, milp.infeasible
