@@ -21,6 +21,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m uavjax.bench.tracking
 	$(BIN)/python -m uavjax.bench.eval
+	$(BIN)/python -m uavjax.bench.verify
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

@@ -4,6 +4,7 @@ import jax
 
 from uavjax.bench import eval as eval_bench
 from uavjax.bench import tracking as tracking_bench
+from uavjax.bench import verify as verify_bench
 
 
 def last_line(capsys):
@@ -24,3 +25,11 @@ def test_eval_bench_reports_a_ratio(capsys):
         eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2"])
     line = last_line(capsys)
     assert line.startswith("ratio=") and "per_s_8=" in line
+
+
+def test_verify_bench_agrees_with_plain_and_reports_a_ratio(capsys):
+    verify_bench.main(["--seeds", "1", "--vehicles", "1"])
+    line = last_line(capsys)
+    assert line.startswith("ratio=")
+    fields = dict(kv.split("=") for kv in line.split())
+    assert fields["exact_violations"] == "0" and fields["plain_timeouts"] == "0"

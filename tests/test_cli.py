@@ -137,3 +137,37 @@ def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
     summary = json.loads((tmp_path / "run/summary.json").read_text())
     assert summary["intruders"] == 0 and summary["nmac_events"] == 0
     assert summary["min_horizontal_separation_m"] is None and (tmp_path / "run/eval.png").exists()
+
+
+def test_certify_exit_codes_and_certificate(tmp_path):
+
+    import verify
+    from test_verify import FAST, SMALL, cruise
+
+    plan, _ = verify.repair(SMALL, verify.solve(verify.build(SMALL), FAST).plan)
+    verify.save_problem(tmp_path / "problem.json", SMALL)
+    verify.save_plan(tmp_path / "plan.json", plan)
+    verify.save_plan(tmp_path / "bad.json", cruise(SMALL))
+    verify.save_bundle(tmp_path / "bundle.json", SMALL, plan)
+
+    def certify(*a):
+        return subprocess.run([sys.executable, "-m", "uavjax.cli", "certify", *a], cwd=tmp_path,
+                              capture_output=True, text=True)
+
+    ok = certify("plan.json", "--problem", "problem.json", "--out", "cert.json", "--write-model", "m.mps")
+    assert ok.returncode == 0, ok.stderr
+    assert "verdict: certified" in ok.stdout
+    cert = json.loads((tmp_path / "cert.json").read_text())
+    assert cert["kind"] == "certificate" and cert["verdict"] == "certified" and cert["gap"] <= 1e-4
+    assert (tmp_path / "m.mps").stat().st_size > 0
+    bundled = certify("bundle.json", "--json")
+    assert bundled.returncode == 0 and json.loads(bundled.stdout)["verdict"] == "certified"
+    bad = certify("bad.json", "--problem", "problem.json")
+    assert bad.returncode == 1 and "static_box: vehicles[0] static_boxes[0] at step" in bad.stdout
+    for args, message in [(("plan.json",), "kind: must be 'bundle'"),
+                          (("plan.json", "--problem", "missing.json"), "missing.json: cannot be read"),
+                          (("plan.json", "--problem", "problem.json", "--gap", "-1"), "Limits.gap"),
+                          (("plan.json", "--problem", "problem.json", "--time-limit", "x"), "invalid float")]:
+        r = certify(*args)
+        assert r.returncode == 3 and message in r.stderr, (args, r.stderr)
+        assert "Traceback" not in r.stderr

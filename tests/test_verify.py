@@ -364,3 +364,86 @@ def test_limits_are_validated():
         verify.Limits(gap=2)
     with pytest.raises(ValueError, match="Limits.time_limit"):
         verify.Limits(time_limit=0)
+
+
+# ---------------------------------------------------------------- the rest of the model
+
+
+def solved(p, formulation=verify.TIGHT):
+    sol = verify.solve(verify.build(p, formulation), FAST)
+    assert sol.status == "optimal", sol.reason
+    plan, why = verify.repair(p, sol.plan)
+    assert plan is not None, why
+    exact = verify.check(p, plan)
+    assert exact.feasible, exact.violations[:3]
+    return sol, exact
+
+
+def test_waypoint_popup_and_min_speed_in_the_milp():
+    base_sol, _ = solved(SMALL)
+    v = dataclasses.replace(SMALL.vehicles[0], waypoints=np.array([[50.0, -25.0]]), v_min=3.0)
+    p = dataclasses.replace(SMALL, vehicles=(v,),
+                            popups=(verify.PopUp(np.array([45.0, -5.0]), np.array([55.0, 5.0]), 3),))
+    sol, _ = solved(p)
+    assert sol.objective > base_sol.objective
+    plain, _ = solved(p, verify.PLAIN)
+    assert plain.objective == pytest.approx(sol.objective, abs=1e-6)
+
+
+def test_min_speed_violation_before_arrival_only():
+    v = dataclasses.replace(LINE.vehicles[0], v_min=5.0)
+    p = dataclasses.replace(LINE, vehicles=(v,))
+    plan = cruise(p)
+    controls = plan.controls.copy()
+    controls[0, 0] = (-8.0, 0.0)  # v[1] = 2 m/s, below v_min, long before arrival
+    got = {(x.kind, x.step) for x in verify.check(p, verify.Plan(plan.states, controls)).violations}
+    assert ("min_speed", 1) in got
+    # cruise 3 steps, brake to 0 at the goal (35, 0) by step 4, then hover at 0 m/s
+    stop = dataclasses.replace(p, horizon=6, vehicles=(dataclasses.replace(v, goal=np.array([35.0, 0])),))
+    controls = np.zeros((1, 6, 2))
+    controls[0, 3] = (-10.0, 0.0)
+    exact = verify.check(stop, verify.Plan(verify.simulate(stop, controls).astype(float), controls))
+    assert exact.arrival_step == (4,) and exact.feasible
+
+
+def test_fixed_formation_in_the_milp():
+    a, b = vehicle((0, 0), (10, 0), (60, 0)), vehicle((0, 20), (10, 0), (60, 20))
+    box = ((20, 30), (40, 50))  # in the follower's way only
+    p = problem([a, b], 7, boxes=[box], formation=verify.Formation(np.array([[0.0, 0], [0, 20]]), "fixed", 0.5))
+    sol, _ = solved(p)
+    free, _ = solved(dataclasses.replace(p, formation=None))
+    assert sol.objective >= free.objective - 1e-9
+    assert verify.solve(verify.build(p, verify.PLAIN), FAST).objective == pytest.approx(sol.objective, abs=1e-6)
+
+
+def test_three_dimensional_problem_agrees_across_formulations():
+    def v3(start, velocity, goal):
+        return verify.Vehicle(initial_state=np.array([*start, *velocity], float), goal=np.array(goal, float),
+                              mass=1.0, v_max=20.0, f_max=10.0, n_faces=8, goal_tolerance=2.0, vz_min=-3, vz_max=3,
+                              fz_min=-5, fz_max=5, waypoints=np.zeros((0, 3)))
+
+    p = verify.Problem(dim=3, dt=1.0, horizon=6, position_min=np.array([-100.0, -100, 0]),
+                       position_max=np.array([100.0, 100, 50]), vehicles=(v3((0, 0, 10), (10, 0, 0), (60, 0, 10)),),
+                       static_boxes=(verify.Box(np.array([20.0, -8, 0]), np.array([35.0, 8, 14])),), fuel_weight=1e-3)
+    sol, _ = solved(p)
+    plain = verify.solve(verify.build(p, verify.PLAIN), FAST)
+    assert plain.objective == pytest.approx(sol.objective, abs=1e-6)
+    under = dataclasses.replace(p, static_boxes=(verify.Box(np.array([20.0, -8, 0]), np.array([35.0, 8, 100])),))
+    assert verify.solve(verify.build(under), FAST).objective > sol.objective - 1e-9
+
+
+def test_python_built_bad_input_names_the_field():
+    bad = dataclasses.replace(SMALL, vehicles=(dataclasses.replace(SMALL.vehicles[0], v_max=-1.0),))
+    with pytest.raises(verify.ContractError, match=r"vehicles\[0\]\.v_max: must be > 0"):
+        verify.build(bad)
+    short = verify.Plan(np.zeros((1, 3, 4)), np.zeros((1, 2, 2)))
+    with pytest.raises(verify.ContractError, match="states: must have shape"):
+        verify.check(SMALL, short)
+    with pytest.raises(verify.ContractError, match="states: must be finite"):
+        verify.check(SMALL, verify.Plan(np.full((1, 9, 4), np.nan), np.zeros((1, 8, 2))))
+
+
+def test_concurrent_threads_reach_the_same_optimum():
+    one = verify.solve(verify.build(SMALL), FAST)
+    two = verify.solve(verify.build(SMALL), dataclasses.replace(FAST, threads=2))
+    assert two.status == "optimal" and two.objective == pytest.approx(one.objective, abs=1e-6)

@@ -4,21 +4,31 @@ One scenario at a time in every function, `jax.vmap` at the edges, `lax.scan` ov
 The exact verifier lives in the sibling package `verify` (numpy + pyscipopt, no JAX).
 """
 
-from .adsb import AdsbConfig, Recording, RecordingError, Reports, read_recording, sample_reports
-from .convert import intruder_boxes, to_plan, to_problem
-from .dynamics import VehicleLimits, discretize, rollout
-from .evaluate import Metrics, SafetyConfig, evaluate, well_clear_violation
-from .pipeline import Outcome, Setup, eval_chunk, run_batch, run_one
-from .planners import PLANNERS, Trajectory, straight
-from .scenario import Scenario, ScenarioConfig, sample, sample_one
-from .tracking import Track, TrackerConfig, axis_models, predict, track, track_batch
+import importlib
+
+# Loaded on first use (PEP 562), so `uavjax certify` and `uavjax validate`, which need
+# only `verify`, do not pay JAX's start-up.
+_EXPORTS = {
+    "adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports"),
+    "convert": ("intruder_boxes", "to_plan", "to_problem"),
+    "dynamics": ("VehicleLimits", "discretize", "rollout"),
+    "evaluate": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
+    "pipeline": ("Outcome", "Setup", "eval_chunk", "run_batch", "run_one"),
+    "planners": ("PLANNERS", "Trajectory", "straight"),
+    "scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
+    "tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 
 __version__ = "0.1.0"
+__all__ = sorted(_MODULE_OF)
 
-__all__ = [
-    "AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports",
-    "intruder_boxes", "to_plan", "to_problem", "VehicleLimits", "discretize", "rollout", "Metrics",
-    "SafetyConfig", "evaluate", "well_clear_violation", "Outcome", "Setup", "eval_chunk", "run_batch",
-    "run_one", "PLANNERS", "Trajectory", "straight", "Scenario", "ScenarioConfig", "sample",
-    "sample_one", "Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch",
-]
+
+def __getattr__(name):
+    if name in _MODULE_OF:
+        return getattr(importlib.import_module(f".{_MODULE_OF[name]}", __name__), name)
+    raise AttributeError(f"module 'uavjax' has no attribute {name!r}")
+
+
+def __dir__():
+    return __all__

@@ -62,6 +62,7 @@ def certify(args: list[str]) -> None:
     parser.add_argument("--write-model", metavar="PATH", help="also write the MILP (.mps, .lp or .cip)")
     parser.add_argument("--out", metavar="PATH", help="write the certificate JSON here")
     parser.add_argument("--json", action="store_true", help="print the certificate JSON instead of a summary")
+    parser.add_argument("--verbose", action="store_true", help="show SCIP's log while it solves")
     a = parser.parse_args(args)
     import verify
 
@@ -70,7 +71,8 @@ def certify(args: list[str]) -> None:
         raise SystemExit(3)
 
     try:
-        limits = verify.Limits(time_limit=a.time_limit, gap=a.gap, node_limit=a.node_limit, threads=a.threads)
+        limits = verify.Limits(time_limit=a.time_limit, gap=a.gap, node_limit=a.node_limit, threads=a.threads,
+                               verbose=a.verbose)
         if a.problem is None:
             problem, plan = verify.load_bundle(a.plan)
         else:

@@ -30,6 +30,7 @@ from .problem import (
     save_bundle,
     save_plan,
     save_problem,
+    validate,
     write_atomic,
     write_json_atomic,
 )
@@ -40,6 +41,6 @@ __all__ = [
     "Formulation", "Limits", "Milp", "MovingBox", "Plan", "PopUp", "Problem", "Solution", "Vehicle", "Violation",
     "WarmStart", "build", "certify", "check", "check_plan", "check_problem", "load_bundle", "load_plan",
     "load_problem", "plan_from_dict", "plan_to_dict", "problem_from_dict", "problem_to_dict", "reach", "repair",
-    "save_bundle", "save_plan", "save_problem", "simulate", "solve", "warm_start", "write_atomic",
+    "save_bundle", "save_plan", "save_problem", "simulate", "solve", "validate", "warm_start", "write_atomic",
     "write_json_atomic", "write_model",
 ]

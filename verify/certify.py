@@ -116,8 +116,10 @@ class Certificate:
         return json.dumps(self.to_dict(problem), allow_nan=False, indent=1)
 
 
-def certify(problem: Problem, plan: Plan, limits: Limits = Limits(), formulation: Formulation = TIGHT) -> Certificate:
-    """Exact feasibility of `plan`, then a warm-started SCIP run for the bound."""
+def certify(problem: Problem, plan: Plan, limits: Limits | None = None, formulation: Formulation = TIGHT) -> Certificate:
+    """Exact feasibility of `plan`, then a SCIP run warm-started with it for the bound
+    (limits default to `Limits()`)."""
+    limits = Limits() if limits is None else limits
     feas = check(problem, plan)
     milp = build(problem, formulation)
     start = plan if feas.feasible else None

@@ -14,10 +14,13 @@ from fractions import Fraction
 import numpy as np
 
 from .constraints import axis_dynamics, formation_steps, hgon, obstacles_at
-from .problem import Plan, Problem, check_plan
+from .problem import Plan, Problem, validate
 
 KINDS = ("force", "vertical_force", "speed", "vertical_speed", "min_speed", "position", "static_box", "popup",
          "moving_box", "separation", "waypoint", "goal", "formation")
+
+
+_LISTS = {"static_box": "static_boxes", "popup": "popups", "moving_box": "moving_boxes", "waypoint": "waypoints"}
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,7 @@ class Violation:
         if self.other is not None:
             where += f" and vehicles[{self.other}]"
         if self.box is not None:
-            where += f" {'waypoints' if self.kind == 'waypoint' else self.kind + 's'}[{self.box}]"
+            where += f" {_LISTS[self.kind]}[{self.box}]"
         if self.step is not None:
             where += f" at step {self.step}"
         if self.face is not None:
@@ -101,7 +104,7 @@ def _outside(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Fraction:
 
 def check(problem: Problem, plan: Plan) -> Feasibility:
     """Check every constraint of `problem` for `plan` exactly (see verify.constraints)."""
-    check_plan(plan, problem)
+    validate(problem, plan)
     dim, T = problem.dim, problem.horizon
     x = simulate(problem, plan.controls)
     f = _frac(plan.controls)

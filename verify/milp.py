@@ -26,7 +26,7 @@ import numpy as np
 from pyscipopt import Model, quicksum
 
 from .constraints import axis_dynamics, formation_steps, hgon, hgon_axis_extent, obstacles_at
-from .problem import Plan, Problem
+from .problem import Plan, Problem, validate
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,7 @@ class _Infeasible(Exception):
 
 def build(problem: Problem, formulation: Formulation = TIGHT) -> Milp:
     """The MILP of `problem` (thesis 3.1-3.39) in the given formulation."""
+    validate(problem)
     scip = Model("uavjax")
     scip.hideOutput()
     milp = Milp(problem, formulation, scip)
@@ -197,7 +198,7 @@ class _Builder:
         p = self.p
         for c in range(len(p.vehicles)):
             if self.f.reach:
-                pl, ph, vl, vh = self.bounds[c]
+                pl, ph, _, _ = self.bounds[c]
                 bad = np.argwhere(pl > ph)
                 if bad.size:
                     t = int(bad[0, 0])
@@ -489,9 +490,9 @@ def plan_values(milp: Milp, plan: Plan, *, controls=True, discrete=True, pick_on
                     put(milp.reached[c][t], t >= a)
         for (c, n, t), faces in milp.faces.items():
             named = None if plan.active_face is None else int(plan.active_face[c, n, t])
-            _put_faces(put, faces, lambda k: x[c, t, k], pick_one, named)
+            _put_faces(put, faces, x[c, t, :dim], pick_one, named)
         for (i, j, t), faces in milp.separations.items():
-            _put_faces(put, [(f, b, -s if f % 2 == 0 else s) for f, b, s in faces], lambda k: x[i, t, k] - x[j, t, k],
+            _put_faces(put, [(f, b, -s if f % 2 == 0 else s) for f, b, s in faces], x[i, t, :dim] - x[j, t, :dim],
                        pick_one)
         for (c, t), zs in milp.min_speed.items():
             speed = hgon(p.vehicles[c].n_faces) @ x[c, t, dim : dim + 2]
@@ -508,9 +509,9 @@ def plan_values(milp: Milp, plan: Plan, *, controls=True, discrete=True, pick_on
 
 
 def _put_faces(put, faces, coord, pick_one, named=None):
-    """Every face that holds at the plan gets 1, or only the best one (`pick_one`); when
-    none holds, the one closest to holding."""
-    slack = [(bound - coord(f // 2)) if f % 2 == 0 else (coord(f // 2) - bound) for f, _, bound in faces]
+    """Every face that holds at the point `coord` (dim,) gets 1, or only the best one
+    (`pick_one`); when none holds, the one closest to holding."""
+    slack = [(bound - coord[f // 2]) if f % 2 == 0 else (coord[f // 2] - bound) for f, _, bound in faces]
     best = int(np.argmax(slack))
     if pick_one and named is not None:
         best = next((n for n, (f, _, _) in enumerate(faces) if f == named), best)

@@ -413,6 +413,14 @@ def plan_from_dict(d: Any, problem: Problem | None = None) -> Plan:
     return plan
 
 
+def validate(problem: Problem, plan: Plan | None = None) -> None:
+    """Every check that loading JSON makes, for objects built in Python: raises
+    ContractError naming the field (a round trip through the JSON form)."""
+    checked = problem_from_dict(problem_to_dict(problem))
+    if plan is not None:
+        plan_from_dict(plan_to_dict(plan), checked)
+
+
 def check_plan(plan: Plan, problem: Problem) -> None:
     """Shapes of a plan against its problem."""
     want = (len(problem.vehicles), problem.horizon + 1, 2 * problem.dim)

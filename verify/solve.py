@@ -37,7 +37,7 @@ class Limits:
     counts as optimal; threads: SCIP's concurrent solvers (1: one); decompose: solve the
     vehicles one by one when that is exact (module docstring); settings: "fast" (SCIP with
     its cutting-plane separators off: 3.4x faster here) or "default" (SCIP's defaults);
-    tighten: δ m of the repair (`repair`).
+    tighten: δ m of the repair (`repair`); verbose: show SCIP's log (its progress).
     """
 
     time_limit: float = 60.0
@@ -47,6 +47,7 @@ class Limits:
     decompose: bool = True
     settings: str = "fast"
     tighten: float = 1e-3
+    verbose: bool = False
 
     def __post_init__(self):
         def bad(name, reason):
@@ -170,6 +171,7 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
     if milp.infeasible:
         return Solution("infeasible", None, None, None, 0, 0.0, 0, None, reason=milp.infeasible)
     s = milp.scip
+    s.hideOutput(quiet=not limits.verbose)
     s.setParam("limits/time", max(time_left, 0.01))
     s.setParam("limits/gap", limits.gap)
     if limits.node_limit is not None:
@@ -194,8 +196,9 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
                     plan, ws, reason)
 
 
-def solve(milp: Milp, limits: Limits = Limits(), start: Plan | None = None, start_kind: str = "full") -> Solution:
-    """Solve `milp` within `limits`, warm-started from `start` when given."""
+def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, start_kind: str = "full") -> Solution:
+    """Solve `milp` within `limits` (default `Limits()`), warm-started from `start` when given."""
+    limits = Limits() if limits is None else limits
     t0 = time.perf_counter()
     p = milp.problem
 
