@@ -197,7 +197,8 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
 
 
 def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, start_kind: str = "full") -> Solution:
-    """Solve `milp` within `limits` (default `Limits()`), warm-started from `start` when given."""
+    """Solve `milp` within `limits` (default `Limits()`), warm-started from `start` when given
+    (`warm_start`'s kinds). SCIP keeps its state in `milp.scip`: build again to solve again."""
     limits = Limits() if limits is None else limits
     t0 = time.perf_counter()
     p = milp.problem
@@ -210,8 +211,7 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
     parts = []
     for c in range(len(p.vehicles)):
         sub = build(_single(p, c), milp.formulation)
-        sol = _run(sub, limits, left(),
-                   _slice(start, c), start_kind)
+        sol = _run(sub, limits, left(), _slice(start, c), start_kind)
         if sol.status == "infeasible":
             reason = sol.reason.replace("vehicles[0]", f"vehicles[{c}]")
             return dataclasses.replace(sol, reason=reason, time_s=time.perf_counter() - t0, runs=len(parts) + 1)
