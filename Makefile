@@ -22,6 +22,7 @@ bench: $(STAMP)
 	$(BIN)/python -m uavjax.bench.tracking
 	$(BIN)/python -m uavjax.bench.eval
 	$(BIN)/python -m uavjax.bench.verify
+	$(BIN)/python -m uavjax.bench.warmstart
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

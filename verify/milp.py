@@ -469,7 +469,7 @@ def plan_values(milp: Milp, plan: Plan, *, controls=True, discrete=True, pick_on
         if not isinstance(var, (int, float)) and hasattr(var, "vtype"):
             out.append((var, float(value)))
 
-    arrival = _arrival_steps(p, x) if plan.arrival_step is None else np.asarray(plan.arrival_step)
+    arrival = arrival_steps(p, x) if plan.arrival_step is None else np.asarray(plan.arrival_step)
     if controls:
         for c in range(len(p.vehicles)):
             for t in range(T + 1):
@@ -519,7 +519,7 @@ def _put_faces(put, faces, coord, pick_one, named=None):
         put(b, n == best if pick_one else (slack[n] >= 0 or n == best))
 
 
-def _arrival_steps(problem: Problem, states: np.ndarray) -> np.ndarray:
+def arrival_steps(problem: Problem, states: np.ndarray) -> np.ndarray:
     """(C,) the first step from which each vehicle holds its goal until T; -1 if never."""
     dim, out = problem.dim, []
     for c, v in enumerate(problem.vehicles):

@@ -16,10 +16,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pyscipopt import SCIP_PARAMSETTING
+from pyscipopt import SCIP_PARAMSETTING, quicksum
 
 from .exact import simulate
-from .milp import TIGHT, Milp, build, plan_values, solution_plan
+from .milp import TIGHT, Milp, arrival_steps, build, plan_values, solution_plan
 from .problem import Plan, Problem, check_plan
 
 DECIDED = ("optimal", "gap_limit")
@@ -154,6 +154,26 @@ def _first_broken(milp: Milp, values: dict) -> str:
     return "refused by SCIP (no single row found broken)"
 
 
+def _arrival_cut(milp: Milp, plan: Plan) -> None:
+    """A feasible start bounds the arrival of every better plan: its cost Σ a + ε F has
+    ε F < 1 (ε is chosen so), so a cheaper plan arrives in no more steps in total — for
+    one vehicle, by the start's arrival step. Valid for the optimum, and it cuts away every
+    branch of later arrivals, which SCIP's objective cutoff alone does not."""
+    p = milp.problem
+    T = p.horizon
+    arrival = arrival_steps(p, plan.states) if plan.arrival_step is None else np.asarray(plan.arrival_step)
+    fuel = p.fuel_weight * float(np.abs(plan.controls).sum())
+    if fuel >= 1 or np.any(arrival < 0) or milp.arrival:
+        return
+    if len(p.vehicles) == 1:
+        r = milp.reached[0][int(arrival[0])]
+        if not isinstance(r, int):
+            milp.scip.chgVarLb(r, 1.0)
+        return
+    steps = [1 - r for row in milp.reached for r in row[:T]]
+    milp.scip.addCons(quicksum(steps) <= int(arrival.sum()), name="incumbent_arrival")
+
+
 def _single(problem: Problem, c: int) -> Problem:
     return dataclasses.replace(problem, vehicles=(problem.vehicles[c],), formation=None)
 
@@ -179,6 +199,8 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
     if limits.settings == "fast":
         s.setSeparating(SCIP_PARAMSETTING.OFF)
     ws = warm_start(milp, start, start_kind) if start is not None else None
+    if ws is not None and ws.accepted:
+        _arrival_cut(milp, start)
     if limits.threads > 1:
         s.setParam("parallel/maxnthreads", limits.threads)
         s.solveConcurrent()
@@ -191,6 +213,8 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
         plan = solution_plan(milp, lambda v: s.getSolVal(best, v))
         objective = s.getSolObjVal(best)
     bound = s.getDualbound() if status != "infeasible" else None
+    if bound is not None and abs(bound) >= s.infinity():
+        bound = None  # stopped before the root LP: no bound yet
     reason = "SCIP proved that no plan meets every constraint" if status == "infeasible" else ""
     return Solution(status, objective, bound, _relative_gap(objective, bound), s.getNNodes(), s.getSolvingTime(), 1,
                     plan, ws, reason)
@@ -219,7 +243,8 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
         if sol.status not in DECIDED:
             break
     nodes = sum(s.nodes for s in parts)
-    bound = sum(s.bound for s in parts) if len(parts) == len(p.vehicles) else None
+    complete = len(parts) == len(p.vehicles) and all(s.bound is not None for s in parts)
+    bound = sum(s.bound for s in parts) if complete else None
     ws = parts[0].warm_start
     if len(parts) == len(p.vehicles) and all(s.status in DECIDED for s in parts):
         plan = Plan(*(np.concatenate([getattr(s.plan, k) for s in parts]) for k in Plan.__dataclass_fields__))
@@ -248,22 +273,27 @@ def _separated(problem: Problem, plan: Plan) -> bool:
     return True
 
 
-def repair(problem: Problem, plan: Plan, tighten: float = 1e-3) -> tuple[Plan | None, str]:
+def repair(problem: Problem, plan: Plan, tighten: float = 1e-3, free_arrival: bool = False) -> tuple[Plan | None, str]:
     """An exactly feasible plan with the same discrete choices as `plan`, or None and why.
 
     A float solution breaks exact checks by rounding (1e-15 past a bound). With its
-    discrete choices fixed (one face per disjunction: the one with the most room; the
-    arrival step; the visits), the remaining LP is solved with every safety inequality
-    tightened by δ = `tighten` m, and the plan re-derived from the LP's controls; the exact
-    check of the result is up to the caller (`verify.exact.check`).
+    discrete choices fixed (one face per disjunction: the plan's `active_face` where it
+    names one, else the one with the most room; the arrival step; the visits), the
+    remaining LP is solved with every safety inequality tightened by δ = `tighten` m, and
+    the plan re-derived from the LP's controls; the exact check of the result is up to
+    the caller (`verify.exact.check`). With `free_arrival` the arrival binaries stay
+    free: a small MILP that also finds the earliest arrival those choices allow (for
+    heuristic plans whose timing is only roughly right).
     """
     check_plan(plan, problem)
     milp = build(problem, dataclasses.replace(TIGHT, tighten=tighten))
     if milp.infeasible:
         return None, milp.infeasible
     s = milp.scip
+    arrival_vars = {v.name for row in milp.reached for v in row if not isinstance(v, int)}
     for var, x in plan_values(milp, plan, controls=False, pick_one=True):
-        s.fixVar(var, round(x))
+        if not (free_arrival and var.name in arrival_vars):
+            s.fixVar(var, round(x))
     s.setParam("limits/time", 30.0)
     s.optimize()
     if s.getNSols() == 0:

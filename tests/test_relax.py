@@ -1,0 +1,129 @@
+"""The relaxation against the verifier: the same constraints (JAX violation = the exact
+check's largest excess), relaxed plans repair into exactly feasible ones, gradients
+against central finite differences, reproducible restarts."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_verify import LINE, cruise, problem, vehicle
+
+import verify
+from uavjax import relax as R
+from verify.instances import crossing
+
+
+def jax_violation(p, plan):
+    cfg = R.config_for(p)
+    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
+    return float(R.violation(cfg, inst, jnp.asarray(plan.states), jnp.asarray(plan.controls)))
+
+
+def exact_excess(p, plan):
+    v = verify.check(p, plan).violations
+    return max((x.amount for x in v), default=0.0)
+
+
+def hand_built():
+    box = dataclasses.replace(LINE, static_boxes=(verify.Box(np.array([25.0, -5]), np.array([35.0, 5])),))
+    yield "box", box, cruise(box)
+    center = np.full((5, 2), 500.0)
+    center[3] = (31.0, 1.0)
+    moving = dataclasses.replace(LINE, position_max=np.array([600.0, 600.0]),
+                                 moving_boxes=(verify.MovingBox(center, np.full((5, 2), 4.0)),))
+    yield "moving", moving, cruise(moving)
+    plan = cruise(LINE)
+    fast = plan.controls.copy()
+    fast[0, 0] = (9.0, 0.0)
+    fast[0, 1] = (-9.0, 0.0)
+    speedy = verify.Plan(verify.simulate(LINE, fast).astype(float), fast)
+    slow_v = dataclasses.replace(LINE.vehicles[0], v_max=18.0)
+    yield "speed", dataclasses.replace(LINE, vehicles=(slow_v,)), speedy
+    pair = problem([vehicle((0, 0), (10, 0), (40, 0)), vehicle((0, 12), (10, 0), (40, 12))], 4, vehicle_separation=15.0)
+    yield "separation", pair, cruise(pair)
+    off = np.array([[0.0, 0.0], [0.0, 12.5]])
+    formed = dataclasses.replace(pair, vehicle_separation=10.0, formation=verify.Formation(off, "fixed", 0.2))
+    yield "formation", formed, cruise(formed)
+    yield "feasible", LINE, cruise(LINE)
+
+
+@pytest.mark.parametrize("name, p, plan", list(hand_built()), ids=[c[0] for c in hand_built()])
+def test_jax_violation_equals_the_exact_checks_largest_excess(name, p, plan):
+    exact = exact_excess(p, plan)
+    assert (exact > 0) == (name != "feasible")
+    assert jax_violation(p, plan) == pytest.approx(exact, abs=1e-9)
+
+
+# one relaxation shape for the rest of the module (it compiles once)
+CFG = dict(restarts=4, arrival_offsets=(0, 1, 2, 4), iterations=150)
+PROBLEMS = [crossing(seed, n_vehicles=2, horizon=18, n_boxes=3) for seed in range(4)]
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    cfg = R.config_for(PROBLEMS[0], **CFG)
+    instances = R.stack([R.from_problem(p) for p in PROBLEMS])
+    return cfg, instances, R.relax_batch(cfg, instances, jax.random.key(0))
+
+
+def test_violation_free_relaxed_plans_repair_to_exactly_feasible_ones(relaxed):
+    _, instances, out = relaxed
+    clean = 0
+    for i, p in enumerate(PROBLEMS):
+        one = R.take(out, i)
+        plan = R.to_plan(one, R.take(instances, i), p)
+        # the relaxation's own verdict agrees with the exact check up to float rounding
+        assert float(one.violation) == pytest.approx(exact_excess(p, plan), abs=1e-6)
+        if float(one.violation) == 0:
+            clean += 1
+            repaired, why = verify.repair(p, plan)
+            assert repaired is not None, why
+            exact = verify.check(p, repaired)
+            assert exact.feasible and exact.arrival_step == tuple(int(a) for a in one.arrival_step)
+    assert clean >= 2  # the test above tested something
+
+
+def test_certified_plan_scores_zero_jax_violation():
+    p = PROBLEMS[0]
+    plan, _ = verify.repair(p, verify.solve(verify.build(p), verify.Limits(gap=0.0)).plan)
+    assert verify.certify(p, plan).verdict == "certified"
+    assert jax_violation(p, plan) <= 1e-9
+
+
+def test_restarts_and_seeds_are_reproducible(relaxed):
+    cfg, instances, out = relaxed
+    again = R.relax_batch(cfg, instances, jax.random.key(0))
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(again)))
+    inst = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), instances)
+    w0, w1 = R._initial(cfg, inst, jax.random.key(0)), R._initial(cfg, inst, jax.random.key(1))
+    assert np.array_equal(w0[0], w1[0]) and not np.array_equal(w0[1:], w1[1:])
+
+
+def test_separation_gradient_matches_central_differences():
+    p = crossing(2, n_vehicles=1, horizon=12, n_boxes=1)
+    cfg = R.config_for(p, restarts=2, arrival_offsets=(0, 2), iterations=60)
+    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
+    intruder = jnp.asarray(p.moving_boxes[0].center)
+    key = jax.random.key(0)
+    value, grads = jax.jit(lambda s, g: R.separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0))(1.0, 5.0)
+    f = jax.jit(lambda s, g: R.min_separation(cfg, inst, key, intruder, s, g, 30.0))
+    h = 1e-5
+    fd = ((f(1 + h, 5.0) - f(1 - h, 5.0)) / (2 * h), (f(1.0, 5 + h) - f(1.0, 5 - h)) / (2 * h))
+    assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grads)
+    for g, ref in zip(grads, fd):
+        assert abs(float(g)) > 1e-3  # the plan really depends on both
+        assert float(g) == pytest.approx(float(ref), rel=1e-3)
+
+
+def test_unsupported_problems_are_refused_with_the_field():
+    with_waypoint = dataclasses.replace(LINE, vehicles=(dataclasses.replace(LINE.vehicles[0],
+                                                                            waypoints=np.array([[10.0, 0]])),))
+    with pytest.raises(ValueError, match="waypoints"):
+        R.from_problem(with_waypoint)
+    mixed = problem([vehicle((0, 0), (10, 0), (40, 0)), vehicle((0, 20), (10, 0), (40, 20), v_max=30.0)], 4)
+    with pytest.raises(ValueError, match=r"vehicles\[1\]\.v_max"):
+        R.config_for(mixed)
+    with pytest.raises(ValueError, match="relax.iterations"):
+        R.RelaxConfig(iterations=0)

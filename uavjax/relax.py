@@ -1,0 +1,528 @@
+"""A smooth relaxation of the plan's MILP, optimised by gradient descent (optax) under vmap.
+
+ONE instance at a time (vmap at the edge). The instance is the MILP's own data
+(`verify.Problem` fields, via `from_problem`, or straight from a JAX scenario via
+`from_scenario`); the constraints are those of `verify.constraints`, relaxed:
+- decision variables: unconstrained w (C, T, d); the force f = f_max w / sqrt(1 + |w|²)
+  horizontally (inside the circle, so inside the force H-gon of 3.33) and
+  fz = mid + half tanh(w_z) vertically, so the force limits always hold;
+- cost: a smooth arrival surrogate Σ_t sigmoid((dist_t - tol)/τ) (it counts the steps
+  spent outside the goal window, = the arrival step for a plan that holds its goal,
+  thesis 3.38) + ε Σ sqrt(f² + η) (fuel, 3.1);
+- every other constraint is a squared hinge with a margin, weighted by μ: speed H-gon
+  and vertical speed, the minimum speed before arrival, the airspace, boxes and intruder
+  boxes as a smooth max (τ log Σ exp(slack/τ)) over the face slacks, vehicle separation
+  as a smooth max over axes, the formation, and the goal window at T;
+- continuation: μ grows and τ shrinks geometrically over the iterations; several random
+  restarts per instance run in the same vmap and the best one is kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import verify
+
+from .dynamics import VehicleLimits, discretize, hgon_normals
+
+
+@dataclass(frozen=True)
+class RelaxConfig:
+    """Static settings of the relaxation (shapes, limits, schedule).
+
+    iterations: Adam steps; restarts: random starts per instance (restart 0 flies the
+    straight line); learning_rate: Adam's, on w; margin m: how far inside each position
+    constraint the relaxation aims (so that the repair LP has room); penalty: (μ first,
+    μ last); temperature m: (τ first, τ last) of the smooth max and the arrival sigmoid;
+    spread: how far off the straight line the restarts' via points lie (× route length);
+    arrival_offsets: the candidate arrival steps, after each vehicle's earliest possible.
+    """
+
+    dim: int = 2
+    dt: float = 1.0
+    horizon: int = 20
+    vehicle: VehicleLimits = field(default_factory=VehicleLimits)
+    iterations: int = 300
+    restarts: int = 8
+    learning_rate: float = 0.05
+    margin: float = 0.5
+    penalty: tuple[float, float] = (1.0, 1000.0)
+    temperature: tuple[float, float] = (20.0, 0.2)
+    spread: float = 0.4
+    arrival_offsets: tuple[int, ...] = (0, 1, 2, 3, 5, 8)
+
+    def __post_init__(self):
+        def bad(name, reason):
+            raise ValueError(f"relax.{name}: {reason}")
+
+        if self.iterations < 1:
+            bad("iterations", f"must be >= 1, got {self.iterations}")
+        if self.restarts < 1:
+            bad("restarts", f"must be >= 1, got {self.restarts}")
+        if not self.learning_rate > 0:
+            bad("learning_rate", f"must be > 0, got {self.learning_rate}")
+        if not self.margin >= 0:
+            bad("margin", f"must be >= 0, got {self.margin}")
+        if not 0 < self.penalty[0] <= self.penalty[1]:
+            bad("penalty", f"must be 0 < first <= last, got {self.penalty}")
+        if not 0 < self.temperature[1] <= self.temperature[0]:
+            bad("temperature", f"must be first >= last > 0, got {self.temperature}")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Instance:
+    """One MILP instance as arrays (padded to maxima; masks say what is real).
+
+    start: (C, 2d) [p m, v m/s]; goal: (C, d) m; active: (C,) bool.
+    box_lo, box_hi: (B, d) m, static boxes then pop-ups, inflated by the corner margin;
+    box_from: (B,) int, the first step a box counts (1, or a pop-up's reveal step);
+    box_active: (B,) bool. moving_lo, moving_hi: (I, T+1, d) m intruder boxes, inflated;
+    moving_active: (I,) bool. position_min, position_max: (d,) m. separation, fuel_weight,
+    formation_tolerance: () m, 1/N, m. formation: (C, d) m offsets from vehicle 0;
+    formation_on: (T+1,) bool, the steps at which the formation holds.
+    """
+
+    start: jax.Array
+    goal: jax.Array
+    active: jax.Array
+    box_lo: jax.Array
+    box_hi: jax.Array
+    box_from: jax.Array
+    box_active: jax.Array
+    moving_lo: jax.Array
+    moving_hi: jax.Array
+    moving_active: jax.Array
+    position_min: jax.Array
+    position_max: jax.Array
+    separation: jax.Array
+    fuel_weight: jax.Array
+    formation: jax.Array
+    formation_on: jax.Array
+    formation_tolerance: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Relaxed:
+    """The relaxation's plan for one instance.
+
+    states: (C, T+1, 2d); controls: (C, T, d) N; arrival_step: (C,) int, -1 never;
+    cost: () Σ arrival + ε Σ|f| over active vehicles (the MILP's cost of this plan; a
+    vehicle that never arrives counts T+1);
+    violation: () the largest excess over any constraint (m or m/s; 0: none);
+    active_face: (C, B+I, T+1) int, per box the face with the most room (plan order).
+    """
+
+    states: jax.Array
+    controls: jax.Array
+    arrival_step: jax.Array
+    cost: jax.Array
+    violation: jax.Array
+    active_face: jax.Array
+
+
+# ---------------------------------------------------------------- instances
+
+
+def config_for(problem: verify.Problem, **kw) -> RelaxConfig:
+    """A RelaxConfig matching a Problem (its vehicles must share their limits)."""
+    v = problem.vehicles[0]
+    fields = ("mass", "damping", "v_min", "v_max", "vz_min", "vz_max", "f_max", "fz_min", "fz_max", "n_faces",
+              "goal_tolerance")
+    for i, other in enumerate(problem.vehicles[1:], 1):
+        for name in fields:
+            if getattr(other, name) != getattr(v, name):
+                raise ValueError(f"relax: vehicles[{i}].{name} differs from vehicles[0]'s; the relaxation "
+                                 "needs one vehicle type")
+    limits = VehicleLimits(**{name: getattr(v, name) for name in fields})
+    return RelaxConfig(dim=problem.dim, dt=problem.dt, horizon=problem.horizon, vehicle=limits, **kw)
+
+
+def from_problem(problem: verify.Problem, n_vehicles=None, n_boxes=None, n_moving=None) -> Instance:
+    """A Problem as an Instance (numpy), padded to the given counts (for stacking)."""
+    if any(len(v.waypoints) for v in problem.vehicles):
+        raise ValueError("relax: waypoints are not relaxed yet; plan this problem with verify.solve")
+    d, T, m = problem.dim, problem.horizon, problem.corner_margin
+    C = n_vehicles or len(problem.vehicles)
+    boxes = [(b.lo - m, b.hi + m, 1) for b in problem.static_boxes]
+    boxes += [(b.lo - m, b.hi + m, max(b.reveal_step, 1)) for b in problem.popups]
+    B = n_boxes if n_boxes is not None else len(boxes)
+    Im = n_moving if n_moving is not None else len(problem.moving_boxes)
+    if C < len(problem.vehicles) or B < len(boxes) or Im < len(problem.moving_boxes):
+        raise ValueError("from_problem: the padding counts must hold the problem's vehicles and boxes")
+
+    def pad(rows, n, shape, fill=0.0):
+        out = np.full((n, *shape), fill, dtype=float)
+        if rows:
+            out[: len(rows)] = np.asarray(rows, dtype=float)
+        return out
+
+    starts = [v.initial_state for v in problem.vehicles]
+    formation = np.zeros((C, d))
+    on = np.zeros(T + 1, bool)
+    tol = 0.0
+    if problem.formation is not None:
+        formation[: len(problem.vehicles)] = problem.formation.offsets
+        on[verify.constraints.formation_steps(problem)] = True
+        tol = problem.formation.tolerance
+    moving_lo = [b.center - b.half_size - m for b in problem.moving_boxes]
+    moving_hi = [b.center + b.half_size + m for b in problem.moving_boxes]
+    return Instance(
+        start=pad(starts, C, (2 * d,)) + (np.arange(C) >= len(starts))[:, None] * pad(starts[:1], 1, (2 * d,)),
+        goal=pad([v.goal for v in problem.vehicles], C, (d,)),
+        active=np.arange(C) < len(problem.vehicles),
+        box_lo=pad([b[0] for b in boxes], B, (d,)),
+        box_hi=pad([b[1] for b in boxes], B, (d,), 1.0),
+        box_from=np.asarray([b[2] for b in boxes] + [T + 1] * (B - len(boxes)), dtype=np.int32),
+        box_active=np.arange(B) < len(boxes),
+        moving_lo=pad(moving_lo, Im, (T + 1, d)),
+        moving_hi=pad(moving_hi, Im, (T + 1, d), 1.0),
+        moving_active=np.arange(Im) < len(problem.moving_boxes),
+        position_min=np.asarray(problem.position_min, float),
+        position_max=np.asarray(problem.position_max, float),
+        separation=np.asarray(problem.vehicle_separation, float),
+        fuel_weight=np.asarray(problem.fuel_weight, float),
+        formation=formation,
+        formation_on=on,
+        formation_tolerance=np.asarray(tol, float),
+    )
+
+
+def stack(instances: list[Instance]) -> Instance:
+    """A batch (leading axis) of same-shaped instances."""
+    return jax.tree_util.tree_map(lambda *a: np.stack(a), *instances)
+
+
+def take(batch, i: int):
+    """Item i of a batched pytree (an Instance or a Relaxed)."""
+    return jax.tree_util.tree_map(lambda a: a[i], batch)
+
+
+# ---------------------------------------------------------------- the relaxation
+
+
+def _force(cfg: RelaxConfig, w: jax.Array) -> jax.Array:
+    """Unconstrained w (..., d) -> a force inside the limits (..., d) N."""
+    lim = cfg.vehicle
+    xy = lim.f_max * w[..., :2] / jnp.sqrt(1.0 + jnp.sum(w[..., :2] ** 2, -1, keepdims=True))
+    if cfg.dim == 2:
+        return xy
+    mid, half = (lim.fz_max + lim.fz_min) / 2, (lim.fz_max - lim.fz_min) / 2
+    return jnp.concatenate([xy, mid + half * jnp.tanh(w[..., 2:])], -1)
+
+
+def _unforce(cfg: RelaxConfig, f: jax.Array) -> jax.Array:
+    """The w that gives force f (inverse of `_force`, f pulled slightly inside)."""
+    lim = cfg.vehicle
+    r = f[..., :2] / lim.f_max
+    r = r * jnp.minimum(1.0, 0.95 / jnp.maximum(jnp.linalg.norm(r, axis=-1, keepdims=True), 1e-12))
+    xy = r / jnp.sqrt(1.0 - jnp.sum(r**2, -1, keepdims=True))
+    if cfg.dim == 2:
+        return xy
+    mid, half = (lim.fz_max + lim.fz_min) / 2, (lim.fz_max - lim.fz_min) / 2
+    return jnp.concatenate([xy, jnp.arctanh(jnp.clip((f[..., 2:] - mid) / half, -0.95, 0.95))], -1)
+
+
+def _response(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The exact ZOH rollout (thesis 3.23) of one axis as matrices: x_t = Φ_t x_0 + Σ_s G_ts f_s
+    with x = [p, v]. Φ: (T+1, 2, 2); G: (T+1, T, 2), zero for s >= t. Every axis shares them
+    (the dynamics are per axis), so a whole rollout is one contraction, not a scan."""
+    lim, T = cfg.vehicle, cfg.horizon
+    ax = verify.constraints.axis_dynamics(cfg.dt, lim.mass, lim.damping)  # the verifier's own step
+    ad = np.array([[1.0, float(ax.a_pv)], [0.0, float(ax.a_vv)]])
+    bd = np.array([float(ax.b_p), float(ax.b_v)])
+    phi = np.stack([np.linalg.matrix_power(ad, t) for t in range(T + 1)])
+    g = np.zeros((T + 1, T, 2))
+    for t in range(1, T + 1):
+        for s in range(t):
+            g[t, s] = phi[t - 1 - s] @ bd
+    return phi, g
+
+
+def _rollout(cfg: RelaxConfig, inst: Instance, f: jax.Array) -> jax.Array:
+    """States (C, T+1, 2d) of every vehicle for forces f (C, T, d)."""
+    d = cfg.dim
+    phi, g = _response(cfg)
+    p0, v0 = inst.start[:, None, :d], inst.start[:, None, d:]
+    free = [phi[None, :, i, 0, None] * p0 + phi[None, :, i, 1, None] * v0 for i in range(2)]
+    forced = jnp.einsum("tsi,csk->ictk", jnp.asarray(g, f.dtype), f)
+    return jnp.concatenate([free[0] + forced[0], free[1] + forced[1]], -1)
+
+
+def _smooth_max(x, tau, axis=-1):
+    return tau * jax.nn.logsumexp(x / tau, axis=axis)
+
+
+def _faces(below, above):
+    """(..., d) slacks below lo and above hi -> (..., 2d) in face order 2k, 2k+1 (verify.Plan)."""
+    return jnp.stack([below, above], -1).reshape(*below.shape[:-1], 2 * below.shape[-1])
+
+
+def _slacks(cfg: RelaxConfig, inst: Instance, p: jax.Array):
+    """Face slacks (>= 0 outside) of every box: p (C, T, d) for steps 1..T ->
+    static (C, B, T, 2d) with mask (C, B, T), moving (C, I, T, 2d) with mask (C, I, T)."""
+    steps = jnp.arange(1, cfg.horizon + 1)
+    lo, hi = inst.box_lo[None, :, None], inst.box_hi[None, :, None]
+    pb = p[:, None]
+    static = _faces(lo - pb, pb - hi)
+    static_mask = inst.active[:, None, None] & inst.box_active[None, :, None] & (steps >= inst.box_from[:, None])[None]
+    mlo, mhi = inst.moving_lo[None, :, 1:], inst.moving_hi[None, :, 1:]
+    moving = _faces(mlo - pb, pb - mhi)
+    moving_mask = inst.active[:, None, None] & inst.moving_active[None, :, None] & jnp.ones_like(moving[..., 0], bool)
+    return static, static_mask, moving, moving_mask
+
+
+def _pairs(n: int):
+    i, j = np.triu_indices(n, 1)
+    return jnp.asarray(i), jnp.asarray(j)
+
+
+def arrival_steps(cfg: RelaxConfig, inst: Instance, states: jax.Array) -> jax.Array:
+    """(C,) the first step from which each vehicle stays in its goal window; -1 never."""
+    d = cfg.dim
+    inside = jnp.all(jnp.abs(states[..., :d] - inst.goal[:, None]) <= cfg.vehicle.goal_tolerance, -1)  # (C, T+1)
+    trailing = jnp.sum(jnp.cumprod(inside[:, ::-1], axis=1), axis=1)
+    return jnp.where(trailing > 0, cfg.horizon + 1 - trailing, -1)
+
+
+def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: jax.Array):
+    """The largest excess of a plan over the MILP's constraints (verify.constraints), with
+    hard maxima and no margin (m or m/s; 0 for a plan the exact check accepts, up to
+    rounding): (C,) over each vehicle's own constraints, and () over the coupling ones
+    (separation, formation)."""
+    lim, d = cfg.vehicle, cfg.dim
+    p, v = states[:, 1:, :d], states[:, 1:, d:]
+    normals = hgon_normals(lim.n_faces)
+    own = [jnp.max(jnp.max(v[..., :2] @ normals.T, -1) - lim.v_max, -1),
+           jnp.max(jnp.max(controls[..., :2] @ normals.T, -1) - lim.f_max, -1)]
+    if d == 3:
+        own.append(jnp.max(jnp.maximum(v[..., 2] - lim.vz_max, lim.vz_min - v[..., 2]), -1))
+        own.append(jnp.max(jnp.maximum(controls[..., 2] - lim.fz_max, lim.fz_min - controls[..., 2]), -1))
+    arrival = arrival_steps(cfg, inst, states)
+    if lim.v_min > 0:
+        before = jnp.arange(1, cfg.horizon + 1)[None] < jnp.where(arrival < 0, cfg.horizon + 1, arrival)[:, None]
+        own.append(jnp.max(jnp.where(before, lim.v_min - jnp.max(v[..., :2] @ normals.T, -1), 0.0), -1))
+    own.append(jnp.max(jnp.maximum(inst.position_min - p, p - inst.position_max), (-2, -1)))
+    static, sm, moving, mm = _slacks(cfg, inst, p)
+    own.append(jnp.max(jnp.where(sm, -jnp.max(static, -1), 0.0), (-2, -1), initial=0.0))
+    own.append(jnp.max(jnp.where(mm, -jnp.max(moving, -1), 0.0), (-2, -1), initial=0.0))
+    # never arrives: by how far it misses the window at T (as the exact check reports it)
+    own.append(jnp.where(arrival < 0, jnp.max(jnp.abs(states[:, -1, :d] - inst.goal), -1) - lim.goal_tolerance, 0.0))
+    own = jnp.where(inst.active, jnp.max(jnp.maximum(jnp.stack(own), 0.0), 0), 0.0)
+    coupled = [jnp.zeros(())]
+    i, j = _pairs(inst.start.shape[0])
+    if i.size:
+        gap = jnp.max(jnp.abs(p[i] - p[j]), -1) - inst.separation
+        coupled.append(jnp.max(jnp.where((inst.active[i] & inst.active[j])[:, None], -gap, 0.0)))
+    off = jnp.max(jnp.abs(p - p[:1] - inst.formation[:, None]), -1) - inst.formation_tolerance  # (C, T)
+    coupled.append(jnp.max(jnp.where(inst.active[:, None] & inst.formation_on[None, 1:], off, 0.0)))
+    return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
+
+
+def violation(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: jax.Array) -> jax.Array:
+    """() the largest excess over any constraint (see `violations`)."""
+    own, coupled = violations(cfg, inst, states, controls)
+    return jnp.maximum(jnp.max(own), coupled)
+
+
+def _loss(cfg: RelaxConfig, inst: Instance, w: jax.Array, arrive: jax.Array, mu, tau):
+    """ε·fuel + μ·(squared hinges of every constraint), for a plan that must hold its goal
+    window from step `arrive` (C,) on."""
+    lim, d, T = cfg.vehicle, cfg.dim, cfg.horizon
+    f = _force(cfg, w)
+    states = _rollout(cfg, inst, f)
+    p, v = states[:, 1:, :d], states[:, 1:, d:]
+    m, hinge = cfg.margin, lambda x: jnp.square(jax.nn.relu(x))
+    on = inst.active[:, None]
+    steps = jnp.arange(1, T + 1)
+    speed = v[..., :2] @ hgon_normals(lim.n_faces).T
+    pen = jnp.sum(on[..., None] * hinge(speed - lim.v_max + 0.01))
+    if d == 3:
+        pen += jnp.sum(on * (hinge(v[..., 2] - lim.vz_max + 0.01) + hinge(lim.vz_min + 0.01 - v[..., 2])))
+    if lim.v_min > 0:
+        pen += jnp.sum((on & (steps[None] < arrive[:, None])) * hinge(lim.v_min + 0.01 - _smooth_max(speed, 0.1)))
+    pen += jnp.sum(on[..., None] * (hinge(inst.position_min + m - p) + hinge(p - inst.position_max + m)))
+    static, sm, moving, mm = _slacks(cfg, inst, p)
+    pen += jnp.sum(sm * hinge(m - _smooth_max(static, tau)))
+    pen += jnp.sum(mm * hinge(m - _smooth_max(moving, tau)))
+    i, j = _pairs(inst.start.shape[0])
+    if i.size:
+        dist = jnp.sqrt(jnp.square(p[i] - p[j]) + 1e-6) - inst.separation
+        pen += jnp.sum((inst.active[i] & inst.active[j])[:, None] * hinge(m - _smooth_max(dist, tau)))
+    form_margin = jnp.minimum(m, inst.formation_tolerance / 2)
+    off = jnp.abs(p - p[:1] - inst.formation[:, None]) - inst.formation_tolerance + form_margin
+    pen += jnp.sum((on & inst.formation_on[None, 1:])[..., None] * hinge(off))
+    hold = (on & (steps[None] >= arrive[:, None]))[..., None]
+    pen += jnp.sum(hold * hinge(jnp.abs(p - inst.goal[:, None]) - lim.goal_tolerance + m))
+    fuel = inst.fuel_weight * jnp.sum(on[..., None] * jnp.sqrt(jnp.square(f) + 1e-6))
+    return fuel + mu * pen
+
+
+def earliest_arrival(cfg: RelaxConfig, inst: Instance) -> jax.Array:
+    """(C,) a lower bound on each vehicle's arrival step: the straight-line distance to
+    the goal window at the speed limit."""
+    gap = jnp.sqrt(jnp.sum(jnp.square(inst.goal - inst.start[:, : cfg.dim]), -1)) - cfg.vehicle.goal_tolerance
+    return jnp.clip(jnp.ceil(gap / (cfg.vehicle.v_max * cfg.dt)), 0, cfg.horizon).astype(jnp.int32)
+
+
+def _initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
+    """w of every restart (R, C, T, d): fly at a via point, then at the goal, braking in
+    time (the `straight` planner's law). Restart 0's via point lies on the straight line;
+    the others' lie off it by ±`spread` × the route length, at random, so that the restarts
+    start on different sides of the boxes in the way."""
+    from .planners import clip_force
+
+    lim, d, T = cfg.vehicle, cfg.dim, cfg.horizon
+    ad, bd = discretize(d, cfg.dt, lim.mass, lim.damping)
+    brake = 0.5 * lim.f_max / lim.mass
+    cruise = 0.97 * lim.v_max
+
+    def fly(s0, via, goal):
+        def step(carry, _):
+            s, passed = carry
+            p, v = s[:d], s[d:]
+            passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
+            e = jnp.where(passed, goal, via) - p
+            dist = jnp.sqrt(jnp.sum((goal - p) ** 2) + 1e-9)
+            speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(dist - 0.25 * lim.goal_tolerance, 0)))
+            f = clip_force(lim.mass * (speed * e / jnp.sqrt(jnp.sum(e**2) + 1e-9) - v) / cfg.dt + lim.damping * v, lim)
+            return (ad @ s + bd @ f, passed), f
+
+        return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=T)[1]
+
+    route = inst.goal - inst.start[:, :d]
+    length = jnp.sqrt(jnp.sum(route[:, :2] ** 2, -1, keepdims=True) + 1e-9)
+    lateral = jnp.concatenate([jnp.stack([-route[:, 1], route[:, 0]], -1) / length, jnp.zeros_like(route[:, 2:])], -1)
+    offset = cfg.spread * jax.random.uniform(key, (cfg.restarts, route.shape[0], 1), minval=-1.0, maxval=1.0)
+    offset = offset.at[0].set(0.0)
+    via = inst.start[None, :, :d] + 0.5 * route[None] + offset * length[None] * lateral[None]  # (R, C, d)
+    forces = jax.vmap(lambda v: jax.vmap(fly)(inst.start, v, inst.goal))(via)
+    return _unforce(cfg, forces)
+
+
+def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
+    """The relaxation's best plan for ONE instance.
+
+    Every restart (a homotopy guess) and every candidate arrival step (the vehicle's
+    earliest possible arrival + each of `cfg.arrival_offsets`) is descended in the same
+    vmap; each vehicle then takes its cheapest candidate that meets its own constraints,
+    and when those pieces conflict (separation, formation) the best joint candidate wins.
+    """
+    n = cfg.iterations
+    frac = jnp.arange(n) / max(n - 1, 1)
+    mus = cfg.penalty[0] * (cfg.penalty[1] / cfg.penalty[0]) ** frac
+    taus = cfg.temperature[0] * (cfg.temperature[1] / cfg.temperature[0]) ** frac
+    # a short second-moment memory: the penalty weight grows 1000-fold, and a long memory of
+    # its early gradients would freeze the cost's small ones
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, n, alpha=0.1), b2=0.9)
+    arrivals = jnp.minimum(earliest_arrival(cfg, inst)[None] + jnp.asarray(cfg.arrival_offsets)[:, None], cfg.horizon)
+
+    def descend(w, arrive):
+        grad = jax.grad(lambda w, mu, tau: _loss(cfg, inst, w, arrive, mu, tau))
+
+        def step(carry, schedule):
+            w, state = carry
+            updates, state = opt.update(grad(w, *schedule), state, w)
+            return (optax.apply_updates(w, updates), state), None
+
+        return jax.lax.scan(step, (w, opt.init(w)), (mus, taus))[0][0]
+
+    w0 = _initial(cfg, inst, key)  # (R, C, T, d)
+    ws = jax.vmap(lambda w: jax.vmap(lambda a: descend(w, a))(arrivals))(w0)  # (R, K, C, T, d)
+    ws = ws.reshape(-1, *ws.shape[2:])
+    parts = jax.vmap(lambda w: _result(cfg, inst, w))(ws)  # (R K, ...)
+    own, _ = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls))(parts)
+    # per vehicle: its cheapest candidate among those that keep its own constraints
+    per_vehicle = jnp.where(own > 1e-9, 1e6 + own, 0.0) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)
+    pick = jnp.argmin(per_vehicle, axis=0)  # (C,)
+    mixed_w = ws[pick, jnp.arange(ws.shape[1])]
+    mixed = _result(cfg, inst, mixed_w)
+    joint = jnp.argmin(jnp.where(parts.violation > 1e-9, 1e6 + parts.violation, 0.0) + parts.cost)
+    best = jax.tree_util.tree_map(lambda a: a[joint], parts)
+    use_mixed = (mixed.violation <= 1e-9) | (mixed.violation <= best.violation)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(use_mixed, a, b), mixed, best)
+
+
+def _result(cfg: RelaxConfig, inst: Instance, w) -> Relaxed:
+    d = cfg.dim
+    f = _force(cfg, w)
+    states = _rollout(cfg, inst, f)
+    arrival = arrival_steps(cfg, inst, states)
+    fuel = jnp.sum(inst.active[:, None, None] * jnp.abs(f))
+    late = jnp.where(arrival < 0, cfg.horizon + 1, arrival)  # never arriving costs more than arriving at T
+    cost = jnp.sum(jnp.where(inst.active, late, 0)) + inst.fuel_weight * fuel
+    # the face with the most room, per box and step (plan order: static, pop-ups, moving)
+    p = states[..., :d][:, None]  # (C, 1, T+1, d)
+    static = _faces(inst.box_lo[None, :, None] - p, p - inst.box_hi[None, :, None])
+    moving = _faces(inst.moving_lo[None] - p, p - inst.moving_hi[None])
+    faces = jnp.argmax(jnp.concatenate([static, moving], 1), -1)
+    return Relaxed(states, f, arrival, cost, violation(cfg, inst, states, f), faces)
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def relax_batch(cfg: RelaxConfig, instances: Instance, key) -> Relaxed:
+    """`relax` over a batch of instances (leading axis), one key per instance."""
+    keys = jax.random.split(key, instances.start.shape[0])
+    return jax.vmap(lambda inst, k: relax(cfg, inst, k))(instances, keys)
+
+
+def to_plan(result: Relaxed, inst: Instance, problem: verify.Problem) -> verify.Plan:
+    """ONE instance's relaxed plan as a verify.Plan of the problem's real vehicles and boxes."""
+    r = jax.tree_util.tree_map(np.asarray, result)
+    C, n_fixed = len(problem.vehicles), len(problem.static_boxes) + len(problem.popups)
+    padded = np.asarray(inst.box_lo).shape[0]
+    faces = np.concatenate([r.active_face[:C, :n_fixed], r.active_face[:C, padded: padded + len(problem.moving_boxes)]], 1)
+    arrival = r.arrival_step[:C]
+    return verify.Plan(r.states[:C].astype(float), r.controls[:C].astype(float),
+                       None if np.any(arrival < 0) else arrival.astype(np.int64), faces.astype(np.int64))
+
+
+# ---------------------------------------------------------------- sensitivities
+
+
+def encounter(inst: Instance, intruder: jax.Array, speed_scale, sigma, half_size: float, margin: float = 0.0):
+    """`inst` with its first moving box replaced by one intruder: its true path (T+1, d)
+    flown `speed_scale` times as fast about the middle step, boxed by `half_size` + 2σ(t)
+    with the predicted position's σ(t) = sigma sqrt(1 + t) (ADS-B noise growing with
+    look-ahead, thesis 3.34). Differentiable in speed_scale and sigma."""
+    T = intruder.shape[0] - 1
+    t = jnp.arange(T + 1, dtype=intruder.dtype)
+    path = true_path(intruder, speed_scale)
+    half = (half_size + margin + 2.0 * sigma * jnp.sqrt(1.0 + t))[:, None]
+    return Instance(**{**inst.__dict__, "moving_lo": inst.moving_lo.at[0].set(path - half),
+                       "moving_hi": inst.moving_hi.at[0].set(path + half),
+                       "moving_active": inst.moving_active.at[0].set(True)})
+
+
+def true_path(intruder: jax.Array, speed_scale) -> jax.Array:
+    """The intruder's path (T+1, d) flown `speed_scale` times as fast about its middle step."""
+    T = intruder.shape[0] - 1
+    mid = T // 2
+    tt = mid + speed_scale * (jnp.arange(T + 1) - mid)
+    lo = jnp.clip(jnp.floor(tt), 0, T - 1).astype(jnp.int32)
+    frac = (tt - lo)[:, None]
+    return (1 - frac) * intruder[lo] + frac * intruder[lo + 1]  # linear, extrapolated at the ends
+
+
+def min_separation(cfg: RelaxConfig, inst: Instance, key, intruder: jax.Array, speed_scale, sigma,
+                   half_size: float) -> jax.Array:
+    """() the smallest horizontal distance (m) between any vehicle's relaxed plan and the
+    intruder's TRUE path, for the encounter of `encounter`."""
+    plan = relax(cfg, encounter(inst, intruder, speed_scale, sigma, half_size), key)
+    gap = plan.states[:, :, :2] - true_path(intruder, speed_scale)[None, :, :2]
+    dist = jnp.sqrt(jnp.sum(gap**2, -1) + 1e-9)
+    return jnp.min(jnp.where(inst.active[:, None], dist, jnp.inf))
+
+
+def separation_sensitivity(cfg: RelaxConfig, inst: Instance, key, intruder, speed_scale, sigma, half_size: float):
+    """The minimum separation and its gradient with respect to (intruder speed scale, ADS-B
+    σ), through the relaxation's optimisation and the rollout: (value, (d/dspeed, d/dσ))."""
+    f = lambda s, g: min_separation(cfg, inst, key, intruder, s, g, half_size)
+    return jax.value_and_grad(f, argnums=(0, 1))(speed_scale, sigma)
