@@ -57,7 +57,7 @@ def test_jax_violation_equals_the_exact_checks_largest_excess(name, p, plan):
 
 
 # one relaxation shape for the rest of the module (it compiles once)
-CFG = dict(restarts=4, arrival_offsets=(0, 1, 2, 4), iterations=150)
+CFG = {}  # the defaults: a cut-down schedule leaves 0.1-2 m of violation here
 PROBLEMS = [crossing(seed, n_vehicles=2, horizon=18, n_boxes=3) for seed in range(4)]
 
 
