@@ -38,6 +38,17 @@ def clip_force(f, limits: VehicleLimits):
     return f * scale[..., None]
 
 
+def steer(lim: VehicleLimits, dt: float, p, v, aim, goal, cruise):
+    """The force (d,) N that turns velocity v at position p towards `aim` at speed
+    min(cruise, sqrt(2 a d)), d the distance left to `goal` and a half the force limit over
+    the mass (so the vehicle brakes in time to hold the goal), clipped to the limits."""
+    brake = 0.5 * lim.f_max / lim.mass
+    e = aim - p
+    speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(safe_norm(goal - p) - 0.25 * lim.goal_tolerance, 0.0)))
+    v_want = speed * e / jnp.maximum(safe_norm(e), 1e-9)
+    return clip_force(lim.mass * (v_want - v) / dt + lim.damping * v, lim)
+
+
 def straight(cfg: ScenarioConfig, scenario: Scenario) -> Trajectory:
     """Fly the predefined straight path start -> goal at cruise speed (MODELS §5: the
     thesis's predefined path), braking in time to hold the goal.
@@ -49,16 +60,10 @@ def straight(cfg: ScenarioConfig, scenario: Scenario) -> Trajectory:
     """
     lim = cfg.vehicle
     ad, bd = discretize(cfg.dim, cfg.dt, lim.mass, lim.damping)
-    brake = 0.5 * lim.f_max / lim.mass
 
     def fly(s0, goal, cruise):
         def step(s, _):
-            p, v = s[: cfg.dim], s[cfg.dim :]
-            e = goal - p
-            d = safe_norm(e)
-            speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(d - 0.25 * lim.goal_tolerance, 0.0)))
-            v_want = speed * e / jnp.maximum(d, 1e-9)
-            f = clip_force(lim.mass * (v_want - v) / cfg.dt + lim.damping * v, lim)
+            f = steer(lim, cfg.dt, s[: cfg.dim], s[cfg.dim :], goal, goal, cruise)
             s_next = ad @ s + bd @ f
             return s_next, (s_next, f)
 

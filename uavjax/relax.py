@@ -30,6 +30,7 @@ import optax
 import verify
 
 from .dynamics import VehicleLimits, discretize, hgon_normals
+from .planners import steer
 
 
 @dataclass(frozen=True)
@@ -377,22 +378,16 @@ def _initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
     time (the `straight` planner's law). Restart 0's via point lies on the straight line;
     the others' lie off it by ±`spread` × the route length, at random, so that the restarts
     start on different sides of the boxes in the way."""
-    from .planners import clip_force
-
     lim, d, T = cfg.vehicle, cfg.dim, cfg.horizon
     ad, bd = discretize(d, cfg.dt, lim.mass, lim.damping)
-    brake = 0.5 * lim.f_max / lim.mass
     cruise = 0.97 * lim.v_max
 
     def fly(s0, via, goal):
         def step(carry, _):
             s, passed = carry
-            p, v = s[:d], s[d:]
+            p = s[:d]
             passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
-            e = jnp.where(passed, goal, via) - p
-            dist = jnp.sqrt(jnp.sum((goal - p) ** 2) + 1e-9)
-            speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(dist - 0.25 * lim.goal_tolerance, 0)))
-            f = clip_force(lim.mass * (speed * e / jnp.sqrt(jnp.sum(e**2) + 1e-9) - v) / cfg.dt + lim.damping * v, lim)
+            f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, cruise)
             return (ad @ s + bd @ f, passed), f
 
         return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=T)[1]
