@@ -2,7 +2,7 @@
 defaults:
   - eval_schema
   - scenario: encounter
-  - planner: straight
+  - planner: relax
   - adsb: default
   - tracking: cv
   - safety: default

@@ -2,3 +2,21 @@ import jax
 
 # References (filterpy, scipy, hand calculations) are float64; so are the exactness tests.
 jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def relax_run():
+    """planner=relax through the whole pipeline on 4 small scenarios (compiled once per
+    session: test_relax and test_convert share it)."""
+    from uavjax.pipeline import Setup, run_batch
+    from uavjax.planners import PlannerConfig
+    from uavjax.scenario import ScenarioConfig
+
+    scenario = ScenarioConfig(horizon=30, airspace=(900.0, 900.0, 300.0), n_uavs=(3, 3), n_intruders=(1, 3),
+                              n_boxes=(1, 2), n_popups=(1, 1), box_size=(60.0, 150.0), popup_reveal=(0.1, 0.5),
+                              formation="triangle")
+    setup = Setup(scenario=scenario, planner=PlannerConfig(name="relax", step=3, lookahead=15.0, iterations=30,
+                                                           restarts=1))
+    return setup, jax.device_get(run_batch(setup, jax.random.key(3), 0, 4))

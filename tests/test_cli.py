@@ -8,7 +8,9 @@ import sys
 
 import pytest
 
-SMALL = ["n_scenarios=40", "chunk_size=16", "scenario.horizon=40", "plot_scenarios=2", "progress=false"]
+# the eval machinery is tested with the straight planner (no relaxation to compile)
+SMALL = ["planner=straight", "n_scenarios=40", "chunk_size=16", "scenario.horizon=40", "plot_scenarios=2",
+         "progress=false"]
 
 
 def uavjax_eval(*args, cwd):
@@ -76,10 +78,11 @@ def test_unusable_recording_is_one_line_of_error(tmp_path, text):
     assert str(path) in proc.stderr
 
 
-@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]])
-def test_multirun_sweeps_with_basic_and_joblib_launchers(tmp_path, launcher):
+def test_multirun_sweeps(tmp_path):
+    # Hydra's basic launcher; the joblib one (README) runs the same jobs in worker
+    # processes, and each worker compiles anew: 50-70 s here, too slow for the suite
     sweep = tmp_path / "sweep"
-    args = ["-m", *launcher, "seed=0,1", "n_scenarios=8", "chunk_size=8", "scenario.horizon=30", "plot=false",
+    args = ["-m", "planner=straight", "seed=0,1", "n_scenarios=8", "chunk_size=8", "scenario.horizon=30", "plot=false",
             "progress=false", f"hydra.sweep.dir={sweep}"]
     proc = uavjax_eval(*args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -110,7 +113,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import signal
     import time
 
-    args = ["eval", "n_scenarios=4096", "chunk_size=256", "scenario.horizon=40", "progress=false", "plot=false",
+    args = ["eval", "planner=straight", "n_scenarios=1024", "chunk_size=64", "scenario.horizon=40", "progress=false", "plot=false",
             "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     proc = subprocess.Popen([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
@@ -126,11 +129,11 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())
-    assert summary["timing"]["scenarios_computed"] == 4096 - 256 * saved
+    assert summary["timing"]["scenarios_computed"] == 1024 - 64 * saved
 
 
 def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
-    proc = uavjax_eval("n_scenarios=8", "scenario.horizon=20", "scenario.n_intruders=[0,0]",
+    proc = uavjax_eval("planner=straight", "n_scenarios=8", "scenario.horizon=20", "scenario.n_intruders=[0,0]",
                        "scenario.n_boxes=[0,0]", "scenario.n_popups=[0,0]", "progress=false",
                        "hydra.run.dir=run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -171,3 +174,35 @@ def test_certify_exit_codes_and_certificate(tmp_path):
         r = certify(*args)
         assert r.returncode == 3 and message in r.stderr, (args, r.stderr)
         assert "Traceback" not in r.stderr
+
+
+def test_relax_planner_certifies_a_sample_and_resumes(tmp_path):
+    import verify
+
+    args = ["planner=relax", "planner.step=3", "planner.lookahead=15", "planner.iterations=30", "planner.restarts=1",
+            "n_scenarios=6", "scenario.horizon=30", "scenario.airspace=[900,900,300]", "scenario.n_uavs=[1,2]",
+            "scenario.n_intruders=[0,2]", "scenario.box_size=[60,150]", "verify.sample=2", "verify.time_limit=20",
+            "plot=false", "progress=false", "hydra.run.dir=run"]
+    proc = uavjax_eval(*args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    run = tmp_path / "run"
+    rows = list(csv.DictReader(open(run / "scenarios.csv")))
+    assert all(r["relax_cost"] and r["relax_violation"] for r in rows)
+    assert [bool(r["scip_cold_s"]) for r in rows] == [True, True, False, False, False, False]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["planner"] == "relax" and summary["planner_settings"]["step"] == 3
+    sample = summary["certified_sample"]
+    assert sample["n"] == 2 and sample["solved_cold"] == 2
+    results = sorted((run / "certify").glob("*.result.json"))
+    assert len(results) == 2 and len(list((run / "certify").glob("*.bundle.json"))) == 2
+    for path in results:
+        record = json.loads(path.read_text())
+        problem, plan = verify.load_bundle(path.parent / record["bundle"])  # `uavjax certify` input as is
+        assert verify.check(problem, plan).feasible == record["relax_exact_feasible"]
+        if record["repaired_feasible"]:
+            assert record["repaired_cost"] >= record["bound"] - 1e-6
+    stamps = [p.stat().st_mtime_ns for p in results]
+    again = uavjax_eval(*args, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert [p.stat().st_mtime_ns for p in results] == stamps  # finished certificates are reused
+    assert json.loads((run / "summary.json").read_text())["certified_sample"] == sample

@@ -5,13 +5,10 @@ import numpy as np
 
 import verify
 from uavjax.convert import intruder_boxes, to_plan, to_problem
-from uavjax.pipeline import Setup, run_batch
-from uavjax.scenario import ScenarioConfig
 
 
-def test_a_batch_scenario_converts_to_a_valid_problem_and_plan():
-    setup = Setup(scenario=ScenarioConfig(horizon=40, formation="triangle", n_uavs=(3, 3)))
-    out = jax.device_get(run_batch(setup, jax.random.key(0), 0, 4))
+def test_a_batch_scenario_converts_to_a_valid_problem_and_plan(relax_run):
+    setup, out = relax_run
     for i in range(4):
         one = jax.tree_util.tree_map(lambda a: a[i], out)
         boxes = intruder_boxes(setup.axis_model(), one.track, step=5, n_steps=setup.scenario.horizon,

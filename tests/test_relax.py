@@ -34,6 +34,8 @@ def hand_built():
     moving = dataclasses.replace(LINE, position_max=np.array([600.0, 600.0]),
                                  moving_boxes=(verify.MovingBox(center, np.full((5, 2), 4.0)),))
     yield "moving", moving, cruise(moving)
+    ended = dataclasses.replace(moving, moving_boxes=(verify.MovingBox(center, np.full((5, 2), 4.0), until=2),))
+    yield "moving_ended", ended, cruise(ended)
     plan = cruise(LINE)
     fast = plan.controls.copy()
     fast[0, 0] = (9.0, 0.0)
@@ -52,7 +54,7 @@ def hand_built():
 @pytest.mark.parametrize("name, p, plan", list(hand_built()), ids=[c[0] for c in hand_built()])
 def test_jax_violation_equals_the_exact_checks_largest_excess(name, p, plan):
     exact = exact_excess(p, plan)
-    assert (exact > 0) == (name != "feasible")
+    assert (exact > 0) == (name not in ("feasible", "moving_ended"))
     assert jax_violation(p, plan) == pytest.approx(exact, abs=1e-9)
 
 
@@ -101,20 +103,31 @@ def test_restarts_and_seeds_are_reproducible(relaxed):
     assert np.array_equal(w0[0], w1[0]) and not np.array_equal(w0[1:], w1[1:])
 
 
-def test_separation_gradient_matches_central_differences():
+def test_separation_gradient_through_the_tracker_matches_central_differences():
+    from uavjax.tracking import TrackerConfig
+
     p = crossing(2, n_vehicles=1, horizon=12, n_boxes=1)
-    cfg = R.config_for(p, restarts=2, arrival_offsets=(0, 2), iterations=60)
+    cfg = R.config_for(p, restarts=1, arrival_offsets=(0, 2), iterations=40)
     inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
     intruder = jnp.asarray(p.moving_boxes[0].center)
-    key = jax.random.key(0)
-    value, grads = jax.jit(lambda s, g: R.separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0))(1.0, 5.0)
-    f = jax.jit(lambda s, g: R.min_separation(cfg, inst, key, intruder, s, g, 30.0))
+    key, tracker = jax.random.key(0), TrackerConfig(accel_psd_h=0.5)
+    error = jnp.array([[1.0, -0.5], [0.3, 0.8]])
+    kw = dict(tracker=tracker, report_error=error, vel_sigma=0.5)
+    sensitivity = jax.jit(lambda s, g: R.separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0, **kw))
+    value, grads = sensitivity(1.0, 8.0)
+    f = lambda s, g: sensitivity(s, g)[0]  # the same compiled function for the differences
     h = 1e-5
-    fd = ((f(1 + h, 5.0) - f(1 - h, 5.0)) / (2 * h), (f(1.0, 5 + h) - f(1.0, 5 - h)) / (2 * h))
+    fd = ((f(1 + h, 8.0) - f(1 - h, 8.0)) / (2 * h), (f(1.0, 8 + h) - f(1.0, 8 - h)) / (2 * h))
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grads)
     for g, ref in zip(grads, fd):
         assert abs(float(g)) > 1e-3  # the plan really depends on both
         assert float(g) == pytest.approx(float(ref), rel=1e-3)
+    # the box the planner saw: the filter's prediction from one report, 30 m + 2σ, σ growing
+    centre, half = R.tracked_boxes(cfg, tracker, intruder, error, 8.0, 0.5, 30.0)
+    np.testing.assert_allclose(centre[0], intruder[0] + 8.0 * error[0], atol=0.05)  # the prior is centred on it
+    posterior = (1 / tracker.init_pos_sigma**2 + 1 / 8.0**2) ** -0.5  # the first update, in closed form
+    np.testing.assert_allclose(half[0], 30.0 + 2 * posterior, rtol=1e-3)
+    assert np.all(np.diff(half[:, 0]) > 0)
 
 
 def test_unsupported_problems_are_refused_with_the_field():
@@ -127,3 +140,46 @@ def test_unsupported_problems_are_refused_with_the_field():
         R.config_for(mixed)
     with pytest.raises(ValueError, match="relax.iterations"):
         R.RelaxConfig(iterations=0)
+
+
+# ---------------------------------------------------------------- planner=relax in the pipeline
+
+
+MASKS = {"start": "active", "goal": "active", "formation": "active", "box_lo": "box_active", "box_hi": "box_active",
+         "box_from": "box_active", "moving_lo": "moving_active", "moving_hi": "moving_active",
+         "moving_until": "moving_active"}
+
+
+def test_the_scenario_instance_is_the_problem_instance(relax_run):
+    from uavjax.convert import lookahead_steps, to_problem
+
+    setup, out = relax_run
+    until = lookahead_steps(setup.scenario, 3, 15.0)
+    assert until == 5
+    counts = np.zeros(3, int)
+    for i in range(4):
+        one = R.take(out, i)
+        pl = one.planned
+        p = to_problem(setup, one.scenario, (pl.intruder_centre, pl.intruder_half), 3, pl.known, until)
+        assert p.horizon == 10 and p.dt == 3.0
+        counts += (len(p.static_boxes), len(p.popups), len(p.moving_boxes))
+        ref, got = R.from_problem(p), pl.instance
+        for f in dataclasses.fields(R.Instance):
+            a, b = np.asarray(getattr(got, f.name)), np.asarray(getattr(ref, f.name))
+            if f.name.endswith("active"):  # padding differs, the counts may not
+                assert a.sum() == b.sum(), f.name
+                continue
+            if f.name in MASKS:
+                a, b = a[np.asarray(getattr(got, MASKS[f.name]))], b[np.asarray(getattr(ref, MASKS[f.name]))]
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-3, err_msg=f.name)
+        # the relaxed plan maps onto the problem's boxes, and its JAX violation is the exact one
+        plan = R.to_plan(pl.plan, pl.instance, p)
+        np.testing.assert_allclose(float(pl.plan.violation), exact_excess(p, plan), rtol=1e-3, atol=1e-2)
+    assert np.all(counts > 0), counts  # every kind of box took part
+
+
+def test_the_flight_passes_through_the_plan_states(relax_run):
+    setup, out = relax_run
+    flown, plan = out.flight.states, out.planned.plan.states  # (n, C, T+1, 2d), (n, C, T/3+1, 2d)
+    np.testing.assert_allclose(flown[:, :, ::3], plan, rtol=1e-5, atol=1e-2)
+    np.testing.assert_array_equal(out.flight.controls[:, :, ::3], out.planned.plan.controls)

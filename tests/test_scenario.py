@@ -29,11 +29,12 @@ def test_shapes_and_counts(batch):
 
 
 def test_each_scenario_is_reproducible_from_seed_and_index(batch):
-    again = jax.device_get(sample(jax.random.key(7), CFG, 5, start=30))
+    # the same compiled batch size (a new one would recompile), started 30 scenarios later
+    again = jax.device_get(sample(jax.random.key(7), CFG, 64, start=30))
     for a, b in zip(jax.tree_util.tree_leaves(again), jax.tree_util.tree_leaves(batch)):
-        np.testing.assert_allclose(a, b[30:35], rtol=1e-9, atol=1e-6)
-    other = jax.device_get(sample(jax.random.key(8), CFG, 1, start=30))
-    assert not np.allclose(other.uav_start, batch.uav_start[30:31])
+        np.testing.assert_allclose(a[:34], b[30:], rtol=1e-9, atol=1e-6)
+    other = jax.device_get(sample(jax.random.key(8), CFG, 64, start=30))
+    assert not np.allclose(other.uav_start[:1], batch.uav_start[30:31])
 
 
 def test_no_active_box_covers_an_active_start_or_goal(batch):

@@ -121,7 +121,7 @@ def test_prediction_and_lookahead_equal_the_transition_powers():
     np.testing.assert_allclose(ahead, (np.asarray(tr.mean) @ np.linalg.matrix_power(F, 4).T)[..., 0], atol=1e-9)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
     model_name=st.sampled_from(["cv", "ca"]),

@@ -447,3 +447,34 @@ def test_concurrent_threads_reach_the_same_optimum():
     one = verify.solve(verify.build(SMALL), FAST)
     two = verify.solve(verify.build(SMALL), dataclasses.replace(FAST, threads=2))
     assert two.status == "optimal" and two.objective == pytest.approx(one.objective, abs=1e-6)
+
+
+def test_moving_box_counts_until_its_last_step():
+    center = np.full((5, 2), 500.0)
+    center[3:] = (40.0, 0.0)  # parked on the goal from step 3 on
+    half = np.full((5, 2), 4.0)
+    wide = dataclasses.replace(LINE, position_max=np.array([600.0, 600.0]))
+    blocked = dataclasses.replace(wide, moving_boxes=(verify.MovingBox(center, half),))
+    ends = dataclasses.replace(wide, moving_boxes=(verify.MovingBox(center, half, until=2),))
+    assert kinds(blocked, cruise(blocked)) == {("moving_box", 0, 4, 0)}
+    assert verify.check(ends, cruise(ends)).feasible
+    assert verify.solve(verify.build(blocked), FAST).status == "infeasible"
+    assert solved(ends)[0].objective == pytest.approx(solved(wide)[0].objective, abs=1e-9)
+    again = verify.problem_from_dict(verify.problem_to_dict(ends))
+    assert again.moving_boxes[0].until == 2 and verify.problem_from_dict(verify.problem_to_dict(blocked)).moving_boxes[0].until is None
+    bad = verify.problem_to_dict(ends)
+    bad["moving_boxes"][0]["until"] = 5
+    with pytest.raises(verify.ContractError, match=r"moving_boxes\[0\]\.until: must be <= horizon = 4"):
+        verify.problem_from_dict(bad)
+
+
+def test_repair_keeps_a_hover_after_arrival_under_min_speed():
+    # the optimum hovers at its goal after arriving; v_min holds before arrival only, so
+    # the repair must not hold the plan's minimum-speed faces after it
+    v = dataclasses.replace(LINE.vehicles[0], v_min=5.0, goal=np.array([35.0, 0]))
+    p = dataclasses.replace(LINE, horizon=6, vehicles=(v,))
+    sol, exact = solved(p)
+    assert exact.arrival_step[0] < p.horizon - 1 and float(exact.cost) == pytest.approx(sol.objective, abs=1e-4)
+    for free in (False, True):
+        plan, why = verify.repair(p, sol.plan, free_arrival=free)
+        assert plan is not None and verify.check(p, plan).feasible, why

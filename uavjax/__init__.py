@@ -13,8 +13,8 @@ _EXPORTS = {
     "convert": ("intruder_boxes", "to_plan", "to_problem"),
     "dynamics": ("VehicleLimits", "discretize", "rollout"),
     "evaluate": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
-    "pipeline": ("Outcome", "Setup", "eval_chunk", "run_batch", "run_one"),
-    "planners": ("PLANNERS", "Trajectory", "straight"),
+    "pipeline": ("Outcome", "PLANNERS", "Setup", "eval_chunk", "run_batch", "run_one"),
+    "planners": ("PlannerConfig", "Trajectory", "straight"),
     "scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
     "tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
 }

@@ -21,6 +21,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from .adsb import AdsbConfig
 from .evaluate import SafetyConfig
+from .planners import PlannerConfig
 from .scenario import ScenarioConfig
 from .tracking import TrackerConfig
 
@@ -81,13 +82,18 @@ def to_static(cls: type, node: Any):
 
 
 @dataclass
-class PlannerSchema:
-    name: str = "straight"
+class VerifySchema:
+    """`verify.*` of `uavjax eval`: how many plans (the first `sample` scenarios) SCIP
+    certifies, cold and warm-started, each solve within `time_limit` s, to `gap`."""
+
+    sample: int = 16
+    time_limit: float = 20.0
+    gap: float = 1e-4
 
 
 @dataclass
 class EvalSchema:
-    """Top level of `uavjax eval` (stable keys: n_scenarios, seed, scenario=, planner=)."""
+    """Top level of `uavjax eval` (stable keys: n_scenarios, seed, scenario=, planner=, verify.*)."""
 
     n_scenarios: int = 4096
     seed: int = 0
@@ -101,10 +107,12 @@ class EvalSchema:
     adsb: Any = MISSING
     tracking: Any = MISSING
     safety: Any = MISSING
+    verify: VerifySchema = field(default_factory=VerifySchema)
 
 
 GROUPS = {
     "scenario": ScenarioConfig,
+    "planner": PlannerConfig,
     "adsb": AdsbConfig,
     "tracking": TrackerConfig,
     "safety": SafetyConfig,
@@ -115,6 +123,5 @@ def register() -> None:
     """Put the schemas into Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="eval_schema", node=EvalSchema)
-    cs.store(group="planner", name="planner_schema", node=PlannerSchema)
     for group, cls in GROUPS.items():
         cs.store(group=group, name=f"{group}_schema", node=schema(cls))

@@ -4,47 +4,73 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
 import verify
 
-from .pipeline import Setup
+from .evaluate import SafetyConfig
 from .planners import Trajectory
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioConfig
 from .tracking import AxisModel, Track, position_sigma, predict
 
+if TYPE_CHECKING:
+    from .pipeline import Setup
 
-def intruder_boxes(model: AxisModel, track_: Track, step: int, n_steps: int, half_size: float):
+
+def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1):
     """Predicted intruder boxes from the estimate at `step` (thesis 3.34, MODELS §2).
 
-    track_: (T+1, I, ...) one scenario's tracks. Returns centres (I, n_steps+1, d) m and
-    half-sizes (I, n_steps+1, d) m = `half_size` + 2σ of the predicted position.
+    track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
+    step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m
+    = `half_size` + 2σ of the predicted position. Pure JAX (it runs inside the planner).
     """
     if track_.cov is None:
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
-    return np.asarray(means[..., 0]), half_size + 2.0 * np.asarray(position_sigma(covs))
+    return means[:, ::every, :, 0], half_size + 2.0 * position_sigma(covs[:, ::every])
 
 
-def fuel_weight(setup: Setup) -> float:
-    """ε of thesis 3.1: so small that a plan's whole fuel term stays below one step of
-    arrival time (MODELS §3): 1 / (2 T max|f|₁)."""
-    lim, cfg = setup.scenario.vehicle, setup.scenario
+def fuel_weight(cfg: ScenarioConfig, step: int = 1) -> float:
+    """ε of thesis 3.1 on a plan grid of `step` scenario steps: so small that a plan's whole
+    fuel term stays below one step of arrival time (MODELS §3): 1 / (2 T max|f|₁)."""
+    lim = cfg.vehicle
     max_l1 = math.sqrt(2) * lim.f_max + (max(lim.fz_max, -lim.fz_min) if cfg.dim == 3 else 0.0)
-    return 1.0 / (2.0 * cfg.horizon * max_l1)
+    return 1.0 / (2.0 * plan_horizon(cfg, step) * max_l1)
 
 
-def to_problem(setup: Setup, scenario: Scenario, boxes=None) -> verify.Problem:
+def corner_margin(cfg: ScenarioConfig, safety: SafetyConfig, step: int = 1) -> float:
+    """The corner-cutting margin v_max dt / 2 sin γ (thesis 3.36) of a plan step of dt·step."""
+    return cfg.vehicle.v_max * cfg.dt * step / 2 * math.sin(math.radians(safety.corner_angle_deg))
+
+
+def plan_horizon(cfg: ScenarioConfig, step: int) -> int:
+    """Steps of the plan grid: the horizon in units of `step` scenario steps."""
+    if step < 1 or cfg.horizon % step:
+        raise ValueError(f"planner.step: must divide scenario.horizon = {cfg.horizon}, got {step}")
+    return cfg.horizon // step
+
+
+def lookahead_steps(cfg: ScenarioConfig, step: int, lookahead: float) -> int:
+    """The last plan step within `lookahead` seconds (at most the plan horizon)."""
+    return min(int(math.floor(lookahead / (cfg.dt * step) + 1e-9)), plan_horizon(cfg, step))
+
+
+def to_problem(setup: Setup, scenario: Scenario, boxes=None, step: int = 1, known=None,
+               until: int | None = None) -> verify.Problem:
     """ONE scenario (no batch axes) as a Problem; only active UAVs, boxes and pop-ups.
 
-    boxes: (centres, half_sizes) of the moving intruder boxes, (I, T+1, d) each, e.g.
-    from `intruder_boxes`; only active intruders are kept. The corner-cutting margin is
-    v_max dt / 2 sin γ (thesis 3.36).
+    step: the plan grid, in scenario steps (dt·step, horizon / step; a pop-up counts from
+    the first plan step at or after its reveal). boxes: (centres, half_sizes) of the moving
+    intruder boxes on that grid, (I, T/step + 1, d) each, e.g. from `intruder_boxes`; only
+    active intruders are kept, and of those only the `known` ones (I,) bool when given;
+    until: the last plan step their boxes count (None: all).
     """
     cfg, lim = setup.scenario, setup.scenario.vehicle
+    horizon = plan_horizon(cfg, step)
     s = jax.tree_util.tree_map(np.asarray, scenario)
     if s.uav_active.ndim != 1:
         raise ValueError("to_problem: takes one scenario, not a batch (index it first)")
@@ -61,20 +87,22 @@ def to_problem(setup: Setup, scenario: Scenario, boxes=None) -> verify.Problem:
     )
     static = tuple(verify.Box(s.box_lo[b].astype(float), s.box_hi[b].astype(float))
                    for b in np.flatnonzero(s.box_active))
-    popups = tuple(verify.PopUp(s.popup_lo[b].astype(float), s.popup_hi[b].astype(float), int(s.popup_reveal[b]))
+    popups = tuple(verify.PopUp(s.popup_lo[b].astype(float), s.popup_hi[b].astype(float),
+                                -(-int(s.popup_reveal[b]) // step))
                    for b in np.flatnonzero(s.popup_active))
     moving = ()
     if boxes is not None:
         centres, halves = (np.asarray(a, float) for a in boxes)
-        moving = tuple(verify.MovingBox(centres[i], halves[i]) for i in np.flatnonzero(s.intruder_active))
+        keep = s.intruder_active if known is None else s.intruder_active & np.asarray(known)
+        moving = tuple(verify.MovingBox(centres[i], halves[i], until) for i in np.flatnonzero(keep))
     formation = None
     if cfg.formation != "none":
         starts = np.stack([v.initial_state[: cfg.dim] for v in vehicles])
         formation = verify.Formation(offsets=starts - starts[0], mode="fixed")
     problem = verify.Problem(
         dim=cfg.dim,
-        dt=cfg.dt,
-        horizon=cfg.horizon,
+        dt=cfg.dt * step,
+        horizon=horizon,
         position_min=cfg.lo,
         position_max=cfg.hi,
         vehicles=vehicles,
@@ -82,8 +110,8 @@ def to_problem(setup: Setup, scenario: Scenario, boxes=None) -> verify.Problem:
         popups=popups,
         moving_boxes=moving,
         vehicle_separation=setup.safety.uav_separation,
-        corner_margin=lim.v_max * cfg.dt / 2 * math.sin(math.radians(setup.safety.corner_angle_deg)),
-        fuel_weight=fuel_weight(setup),
+        corner_margin=corner_margin(cfg, setup.safety, step),
+        fuel_weight=fuel_weight(cfg, step),
         formation=formation,
     )
     verify.check_problem(problem)

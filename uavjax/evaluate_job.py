@@ -4,12 +4,14 @@ Scenarios are evaluated `chunk_size` at a time by ONE compiled function (the las
 is padded, never recompiled). Each finished chunk is written atomically to
 `chunks/` in the Hydra run directory, so an interrupted run loses nothing: rerun with
 the same `hydra.run.dir` and the finished chunks are reused. At the end the job writes
-`scenarios.csv` (one row per scenario), `summary.json` and `eval.png`.
+`scenarios.csv` (one row per scenario), `summary.json`, `eval.png` and, with
+planner=relax, the certified sample in `certify/` and `certify.png`.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -37,6 +39,7 @@ def build_setup(cfg):
     from .adsb import AdsbConfig
     from .cli import conf_dir
     from .pipeline import Setup
+    from .planners import PlannerConfig
     from .tracking import TrackerConfig
 
     try:
@@ -44,19 +47,18 @@ def build_setup(cfg):
         if scenario.recording and not os.path.isabs(scenario.recording) and not os.path.exists(scenario.recording):
             shipped = os.path.join(conf_dir(), scenario.recording)
             if os.path.exists(shipped):
-                import dataclasses
-
                 scenario = dataclasses.replace(scenario, recording=shipped)
         setup = Setup(
             scenario=scenario,
             adsb=to_static(AdsbConfig, cfg.adsb),
             tracking=to_static(TrackerConfig, cfg.tracking),
             safety=to_static(SafetyConfig, cfg.safety),
-            planner=cfg.planner.name,
+            planner=to_static(PlannerConfig, cfg.planner),
         )
         for name in ("n_scenarios", "chunk_size"):
             if cfg[name] < 1:
                 raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
+        verify_limits(cfg.verify)
         if scenario.family == "replay":
             from .scenario import recorded_grid
 
@@ -64,6 +66,25 @@ def build_setup(cfg):
     except (ValueError, TypeError, ContractError, RecordingError) as e:
         fail(str(e).splitlines()[0])
     return setup
+
+
+def verify_limits_default():
+    from .config import VerifySchema
+
+    return verify_limits(VerifySchema())
+
+
+def verify_limits(node):
+    """The SCIP limits of `verify.*` (checked: errors name the field)."""
+    import verify
+
+    if node.sample < 0:
+        raise ValueError(f"verify.sample: must be >= 0, got {node.sample}")
+    if not node.time_limit > 0:
+        raise ValueError(f"verify.time_limit: must be > 0 s, got {node.time_limit}")
+    if not node.gap >= 0:
+        raise ValueError(f"verify.gap: must be >= 0, got {node.gap}")
+    return verify.Limits(time_limit=float(node.time_limit), gap=float(node.gap))
 
 
 def run_hydra(args: list[str], config_dir: str) -> None:
@@ -88,24 +109,32 @@ def run(cfg) -> dict:
     for noisy in ("jax", "matplotlib"):  # Hydra sets the root logger to INFO
         logging.getLogger(noisy).setLevel(logging.WARNING)
     setup = build_setup(cfg)
+    limits = verify_limits(cfg.verify)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
-                        cfg.plot_scenarios, cfg.resume)
+                        cfg.plot_scenarios, cfg.resume, cfg.verify.sample, limits)
 
 
 def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int = 1024, progress: bool = True,
-                 plot: bool = True, plot_scenarios: int = 4, resume: bool = True) -> dict:
-    """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`; returns the summary."""
+                 plot: bool = True, plot_scenarios: int = 4, resume: bool = True, certify: int = 16,
+                 limits=None) -> dict:
+    """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`; with planner=relax,
+    certify the first `certify` of them (at most one chunk) within `limits`; returns the summary."""
     import jax
 
+    from . import certified
     from .pipeline import eval_chunk
 
     out_dir.mkdir(parents=True, exist_ok=True)
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(exist_ok=True)
     chunk = min(chunk_size, n_scenarios)
-    n_keep = min(plot_scenarios, chunk) if plot else 0
+    n_plot = min(plot_scenarios, chunk) if plot else 0
+    n_certify = min(certify, chunk) if setup.planner.name == "relax" else 0
+    n_keep = max(n_plot, n_certify)
     tag = _fingerprint(setup, seed, chunk, n_keep)
+    certify_dir = out_dir / "certify"
+    bundles = certified.bundle_paths(certify_dir, tag, range(n_certify))
     key = jax.random.key(seed)
     starts = list(range(0, n_scenarios, chunk))
     compiled, compile_s, run_s, computed = None, 0.0, 0.0, 0
@@ -131,28 +160,42 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
                         compiled = eval_chunk.lower(setup, key, start, chunk, n_keep).compile()
                         compile_s = time.perf_counter() - t0
                     t0 = time.perf_counter()
-                    metrics, sizes, keep = jax.device_get(compiled(key, start))
+                    metrics, sizes, planned, keep = jax.device_get(compiled(key, start))
                     run_s += time.perf_counter() - t0
                     computed += chunk
                     part = {f"m_{k}": v for k, v in vars(metrics).items()}
                     part.update({f"n_{k}": v for k, v in sizes.items()})
+                    part.update({f"p_{k}": v for k, v in planned.items()})
                     if start == 0 and n_keep:
-                        scenario, flight = keep
-                        part.update({f"s_{k}": v for k, v in vars(scenario).items()})
-                        part["f_states"] = flight.states
+                        scenario, flight, _ = keep
+                        part.update({f"s_{k}": v[:n_plot] for k, v in vars(scenario).items()})
+                        part["f_states"] = flight.states[:n_plot]
+                        if n_certify:  # before the chunk: a saved chunk 0 means its bundles exist
+                            certify_dir.mkdir(exist_ok=True)
+                            certified.write_bundles(setup, keep, bundles)
                     write_atomic(path, lambda f, part=part: np.savez(f, **part))
                     parts.append(part)
                 bar.update(task, completed=min(start + chunk, n_scenarios))
+        records = []
+        if n_certify:
+            limits = limits or verify_limits_default()
+            certify_bar = Progress(TextColumn("certify"), BarColumn(), MofNCompleteColumn(), TextColumn("plans (SCIP)"),
+                                   TimeRemainingColumn(), console=console, disable=not progress)
+            with certify_bar:
+                done = certify_bar.add_task("certify", total=n_certify)
+                records = certified.certify_sample(bundles, limits, _fingerprint(limits),
+                                                lambda n: certify_bar.update(done, completed=n), resume)
     except KeyboardInterrupt:
         console.print(
-            f"interrupted: {len(parts)} of {len(starts)} chunks are saved in {chunk_dir}; "
-            f"rerun with hydra.run.dir={out_dir} to resume"
+            f"interrupted: {len(parts)} of {len(starts)} chunks are saved in {chunk_dir} (and every finished "
+            f"certificate in {certify_dir}); rerun with hydra.run.dir={out_dir} to resume"
         )
         raise SystemExit(130)
 
-    results = {k: np.concatenate([p[k] for p in parts])[:n_scenarios] for k in parts[0] if k[:2] in ("m_", "n_")}
-    rows = scenario_rows(results)
+    results = {k: np.concatenate([p[k] for p in parts])[:n_scenarios] for k in parts[0] if k[:2] in ("m_", "n_", "p_")}
+    rows = scenario_rows(results, certified.rows_by_index(records))
     summary = summarise(results, setup, n_scenarios, seed)
+    summary["certified_sample"] = certified.summarise(records)
     summary["timing"] = {
         "compile_s": compile_s,
         "run_s": run_s,
@@ -162,11 +205,15 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
     }
     write_rows(out_dir / "scenarios.csv", rows)
     write_atomic(out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
-    if plot and n_keep:
+    if plot and n_plot:
         first = parts[0]
         from .plots import eval_figure
 
         eval_figure(out_dir / "eval.png", first, results, setup)
+    if plot and records:
+        from .plots import certified_figure
+
+        certified_figure(out_dir / "certify.png", records)
     print_summary(summary, console)
     console.print(f"results: {out_dir}")
     return summary
@@ -177,8 +224,8 @@ def _finite_min(a: np.ndarray, axes) -> np.ndarray:
     return np.min(a, axis=axes, initial=np.inf)
 
 
-def scenario_rows(r: dict) -> list[dict]:
-    """One flat record per scenario."""
+def scenario_rows(r: dict, certified: dict | None = None) -> list[dict]:
+    """One flat record per scenario (`certified`: the sample's extra columns by index)."""
     per = {
         "uavs": r["n_uavs"],
         "intruders": r["n_intruders"],
@@ -198,8 +245,15 @@ def scenario_rows(r: dict) -> list[dict]:
         "track_rmse_10s_m": r["m_track_rmse"][:, 0],
         "track_rmse_30s_m": r["m_track_rmse"][:, 1],
     }
+    if "p_cost" in r:
+        per["relax_cost"] = r["p_cost"]
+        per["relax_violation"] = r["p_violation"]
     n = len(per["uavs"])
-    return [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
+    rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
+    if certified:
+        blank = {k: np.nan for k in next(iter(certified.values()))}
+        rows = [{**row, **{k: float(v) for k, v in certified.get(row["index"], blank).items()}} for row in rows]
+    return rows
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:
@@ -241,7 +295,8 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "seed": seed,
         "scenario_family": setup.scenario.family,
         "dim": setup.scenario.dim,
-        "planner": setup.planner,
+        "planner": setup.planner.name,
+        "planner_settings": dataclasses.asdict(setup.planner),
         "uavs": active_uavs,
         "intruders": int(r["n_intruders"].sum()),
         "uav_intruder_pairs": int(pairs.sum()),
@@ -260,6 +315,9 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "fuel_Ns": _stat(r["m_fuel"][r["m_path_length"] > 0]),
         "track_rmse_10s_m": _stat(r["m_track_rmse"][:, 0]),
         "track_rmse_30s_m": _stat(r["m_track_rmse"][:, 1]),
+        **({"relax_cost": _stat(r["p_cost"].astype(float)),
+            "relax_violation": _stat(r["p_violation"].astype(float)),
+            "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6))} if "p_cost" in r else {}),
     }
 
 
@@ -284,6 +342,16 @@ def print_summary(s: dict, console) -> None:
     for key, label in (("track_rmse_10s_m", "tracking RMSE at 10 s"), ("track_rmse_30s_m", "tracking RMSE at 30 s")):
         if s[key]:
             t.add_row(label, f"{s[key]['mean']:.1f} m")
+    c = s.get("certified_sample")
+    if c:
+        t.add_row("certified sample: repaired plans feasible", f"{c['repaired_feasible']} of {c['n']}"
+                  + (f" ({c['problem_infeasible']} problem(s) infeasible)" if c["problem_infeasible"] else ""))
+        if c["median_gap"] is not None:
+            t.add_row("certified sample: gap to SCIP's bound median / max", f"{c['median_gap']:.2%} / {c['max_gap']:.2%}")
+        t.add_row("certified sample: SCIP solved cold / warm", f"{c['solved_cold']} / {c['solved_warm']} of {c['n']}")
+        t.add_row("certified sample: SCIP median s cold / warm",
+                  f"{c['median_cold_s']:.2f} / {c['median_warm_s']:.2f}"
+                  + (f" (speed-up {c['median_speedup']:.2f}x)" if c["median_speedup"] else ""))
     timing = s.get("timing", {})
     if timing.get("scenarios_per_s"):
         t.add_row("throughput (compile)", f"{timing['scenarios_per_s']:,.0f} scenarios/s ({timing['compile_s']:.1f} s)")

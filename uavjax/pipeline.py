@@ -9,11 +9,19 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from . import relax
 from .adsb import AdsbConfig, Reports, sample_reports
 from .evaluate import Metrics, SafetyConfig, evaluate
-from .planners import PLANNERS, Trajectory
+from .planners import PlannerConfig, Trajectory, straight
 from .scenario import Scenario, ScenarioConfig, sample_one
 from .tracking import Track, TrackerConfig, axis_models, track
+
+PLANNERS = {
+    # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
+    "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
+    "relax": relax.plan,
+}
+PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)
 
 
 @dataclass(frozen=True)
@@ -24,13 +32,13 @@ class Setup:
     adsb: AdsbConfig = field(default_factory=AdsbConfig)
     tracking: TrackerConfig = field(default_factory=TrackerConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    planner: str = "straight"
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
-        if self.planner not in PLANNERS:
-            raise ValueError(f"planner.name: must be one of {sorted(PLANNERS)}, got {self.planner!r}")
         self.adsb.period_steps(self.scenario.dt)
         self.adsb.channel(self.scenario.dt)
+        if self.planner.name == "relax":
+            relax.scenario_config(self)
 
     def axis_model(self):
         """The tracker's per-axis model, its report noise taken from the ADS-B model."""
@@ -42,13 +50,15 @@ class Setup:
 @dataclass(frozen=True)
 class Outcome:
     """What one scenario's evaluation produced (leading batch axes when batched);
-    reports and track are time-major per scenario, (T+1, I, ...), like Scenario.intruder."""
+    reports and track are time-major per scenario, (T+1, I, ...), like Scenario.intruder;
+    planned: what the planner decided (`relax.Planned` for relax, None for straight)."""
 
     scenario: Scenario
     reports: Reports
     track: Track
     flight: Trajectory
     metrics: Metrics
+    planned: relax.Planned | None = None
 
 
 def run_one(setup: Setup, key, index) -> Outcome:
@@ -62,10 +72,11 @@ def run_one(setup: Setup, key, index) -> Outcome:
     reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
     model = setup.axis_model()
     tracks = track(setup.tracking, model, reports.pos, reports.vel, reports.received)
-    flight = PLANNERS[setup.planner](cfg, scenario)
+    k_plan = jax.random.fold_in(jax.random.fold_in(key, PLAN_STREAM), index)
+    flight, planned = PLANNERS[setup.planner.name](setup, scenario, tracks, reports.received, k_plan)
     metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, reports.received,
                        setup.tracking.established_after)
-    return Outcome(scenario, reports, tracks, flight, metrics)
+    return Outcome(scenario, reports, tracks, flight, metrics, planned)
 
 
 @partial(jax.jit, static_argnames=("setup", "n"))
@@ -85,10 +96,19 @@ def sizes(scenario: Scenario) -> dict:
     }
 
 
+def plan_summary(planned: relax.Planned | None) -> dict:
+    """Per scenario figures of what the planner decided: for relax, the relaxation's MILP
+    cost and largest constraint violation (m or m/s, on the plan grid); none for straight."""
+    if planned is None:
+        return {}
+    return {"cost": planned.plan.cost, "violation": planned.plan.violation}
+
+
 @partial(jax.jit, static_argnames=("setup", "n", "n_keep"))
 def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
-    """Metrics and sizes of scenarios start .. start+n-1, and the scenarios and flights
-    of the first `n_keep` of them (for plots); nothing else leaves the device."""
+    """Metrics, sizes and plan summaries of scenarios start .. start+n-1, and the
+    scenarios, flights and plans of the first `n_keep` of them (for plots and
+    certificates); nothing else leaves the device."""
     out = jax.vmap(lambda i: run_one(setup, key, i))(start + jnp.arange(n))
-    keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight))
-    return out.metrics, sizes(out.scenario), keep
+    keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight, out.planned))
+    return out.metrics, sizes(out.scenario), plan_summary(out.planned), keep

@@ -1,6 +1,8 @@
-"""Planners that turn a scenario into controls and states. `straight` is the baseline.
+"""Planners that turn a scenario into controls and states. `straight` is the baseline;
+`relax` (in `uavjax.relax`) plans around what the scenario and the tracks say.
 
-A planner maps ONE scenario to a `Trajectory`; `PLANNERS` names them for `planner=`.
+`PlannerConfig` is the `planner=` config group; `pipeline.PLANNERS` maps its names to
+functions of ONE scenario.
 """
 
 from __future__ import annotations
@@ -12,6 +14,41 @@ import jax.numpy as jnp
 
 from .dynamics import VehicleLimits, discretize, safe_norm
 from .scenario import Scenario, ScenarioConfig
+
+
+NAMES = ("straight", "relax")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Static planner settings (`planner=` in `uavjax eval`).
+
+    name: "straight" or "relax". For relax: step, the planning time step in scenario steps
+    (the plan's forces are held for `step` steps; it must divide the horizon); lookahead s,
+    how far ahead the intruders' predicted boxes count (beyond it their 2σ is too wide to
+    plan against: re-planning, not a longer prediction, handles later encounters); the
+    relaxation's schedule (see `relax.RelaxConfig`): iterations, restarts, learning_rate m,
+    margin m, arrival_offsets.
+    """
+
+    name: str = "straight"
+    step: int = 5
+    lookahead: float = 30.0
+    iterations: int = 100
+    restarts: int = 2
+    learning_rate: float = 100.0
+    margin: float = 0.5
+    arrival_offsets: tuple[int, ...] = (0, 2)
+
+    def __post_init__(self):
+        if self.name not in NAMES:
+            raise ValueError(f"planner.name: must be one of {NAMES}, got {self.name!r}")
+        if self.step < 1:
+            raise ValueError(f"planner.step: must be >= 1, got {self.step}")
+        if not self.lookahead >= 0:
+            raise ValueError(f"planner.lookahead: must be >= 0 s, got {self.lookahead}")
+        if not self.arrival_offsets or any(k < 0 for k in self.arrival_offsets):
+            raise ValueError(f"planner.arrival_offsets: must be non-negative steps, got {self.arrival_offsets}")
 
 
 @jax.tree_util.register_dataclass
@@ -73,5 +110,3 @@ def straight(cfg: ScenarioConfig, scenario: Scenario) -> Trajectory:
     states, controls = jax.vmap(fly)(scenario.uav_start, scenario.uav_goal, scenario.uav_cruise)
     return Trajectory(states=states, controls=controls)
 
-
-PLANNERS = {"straight": straight}

@@ -68,3 +68,35 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def certified_figure(path: Path, records: list[dict]) -> None:
+    """The certified sample: SCIP's time to its result cold vs warm-started (log-log, one
+    point per plan), and per plan the relaxation's cost, the repaired plan's cost and
+    SCIP's proven bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
+    cold = np.array([r["cold"]["time_s"] for r in records])
+    warm = np.array([r["warm"]["time_s"] for r in records])
+    solved = np.array([r["cold"]["status"] in ("optimal", "gap_limit") for r in records])
+    left.loglog(cold[solved], warm[solved], "o", label="solved")
+    left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="not solved in the limit / infeasible")
+    span = [min(cold.min(), warm.min()) / 1.5, max(cold.max(), warm.max()) * 1.5]
+    left.plot(span, span, "k--", lw=0.8, label="no speed-up")
+    left.set(xlabel="SCIP cold (s)", ylabel="SCIP warm-started (s)", title="time to SCIP's result")
+    left.legend(fontsize=8)
+    x = np.arange(len(records))
+    nan = lambda v: np.nan if v is None else v
+    right.plot(x, [nan(r["relax_cost"]) for r in records], "s", mfc="none", label="relaxation (raw)")
+    right.plot(x, [nan(r["repaired_cost"]) for r in records], "o", label="repaired (exactly feasible)")
+    right.plot(x, [nan(r["bound"]) for r in records], "_", ms=14, color="k", label="SCIP's proven bound")
+    right.set(xlabel="sampled scenario", ylabel="cost (Σ arrival steps + ε fuel)", title="plan cost")
+    right.set_xticks(x, [str(r["index"]) for r in records], fontsize=7)
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -29,8 +30,13 @@ import optax
 
 import verify
 
-from .dynamics import VehicleLimits, discretize, hgon_normals
-from .planners import steer
+from .convert import corner_margin, fuel_weight, intruder_boxes, lookahead_steps, plan_horizon
+from .dynamics import VehicleLimits, discretize, hgon_normals, rollout
+from .planners import Trajectory, steer
+from .tracking import TrackerConfig, axis_models, track
+
+if TYPE_CHECKING:
+    from .pipeline import Setup
 
 
 @dataclass(frozen=True)
@@ -38,7 +44,9 @@ class RelaxConfig:
     """Static settings of the relaxation (shapes, limits, schedule).
 
     iterations: Adam steps; restarts: random starts per instance (restart 0 flies the
-    straight line); learning_rate: Adam's, on w; margin m: how far inside each position
+    straight line); learning_rate m: Adam's first step, stated as the displacement it causes
+    at the end of the horizon when every force moves together (so one setting suits any
+    dt, T and vehicle: the rate on w is this over (f_max/m) dt² T²/2); margin m: how far inside each position
     constraint the relaxation aims (so that the repair LP has room); penalty: (μ first,
     μ last); temperature m: (τ first, τ last) of the smooth max and the arrival sigmoid;
     spread: how far off the straight line the restarts' via points lie (× route length);
@@ -51,7 +59,7 @@ class RelaxConfig:
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
     iterations: int = 300
     restarts: int = 8
-    learning_rate: float = 0.05
+    learning_rate: float = 100.0
     margin: float = 0.5
     penalty: tuple[float, float] = (1.0, 1000.0)
     temperature: tuple[float, float] = (20.0, 0.2)
@@ -85,7 +93,8 @@ class Instance:
     box_lo, box_hi: (B, d) m, static boxes then pop-ups, inflated by the corner margin;
     box_from: (B,) int, the first step a box counts (1, or a pop-up's reveal step);
     box_active: (B,) bool. moving_lo, moving_hi: (I, T+1, d) m intruder boxes, inflated;
-    moving_active: (I,) bool. position_min, position_max: (d,) m. separation, fuel_weight,
+    moving_until: (I,) int, the last step each counts; moving_active: (I,) bool.
+    position_min, position_max: (d,) m. separation, fuel_weight,
     formation_tolerance: () m, 1/N, m. formation: (C, d) m offsets from vehicle 0;
     formation_on: (T+1,) bool, the steps at which the formation holds.
     """
@@ -99,6 +108,7 @@ class Instance:
     box_active: jax.Array
     moving_lo: jax.Array
     moving_hi: jax.Array
+    moving_until: jax.Array
     moving_active: jax.Array
     position_min: jax.Array
     position_max: jax.Array
@@ -185,6 +195,8 @@ def from_problem(problem: verify.Problem, n_vehicles=None, n_boxes=None, n_movin
         box_active=np.arange(B) < len(boxes),
         moving_lo=pad(moving_lo, Im, (T + 1, d)),
         moving_hi=pad(moving_hi, Im, (T + 1, d), 1.0),
+        moving_until=np.asarray([T if b.until is None else b.until for b in problem.moving_boxes] + [T] * (Im - len(moving_lo)),
+                                dtype=np.int32),
         moving_active=np.arange(Im) < len(problem.moving_boxes),
         position_min=np.asarray(problem.position_min, float),
         position_max=np.asarray(problem.position_max, float),
@@ -193,6 +205,46 @@ def from_problem(problem: verify.Problem, n_vehicles=None, n_boxes=None, n_movin
         formation=formation,
         formation_on=on,
         formation_tolerance=np.asarray(tol, float),
+    )
+
+
+def from_scenario(setup: Setup, scenario, boxes, known) -> Instance:
+    """ONE scenario (uavjax.Scenario, no batch axes) on the plan grid of `setup.planner.step`
+    as an Instance, in JAX (it runs inside the batched pipeline): the instance of
+    `from_problem(convert.to_problem(setup, scenario, boxes, step, known, until))` (tested,
+    until = the planner's look-ahead in plan steps), padded
+    to the scenario's maxima with its masks. boxes: (centres, half-sizes) (I, T/step + 1, d)
+    m of the predicted intruders; known: (I,) bool, the intruders the tracker has seen."""
+    cfg, step = setup.scenario, setup.planner.step
+    d, T = cfg.dim, plan_horizon(cfg, step)
+    m = corner_margin(cfg, setup.safety, step)
+    s = scenario
+    ones = lambda n: jnp.ones(n, jnp.int32)
+    centres, halves = boxes
+    if cfg.formation != "none":
+        formation = (s.uav_start[:, :d] - s.uav_start[:1, :d]) * s.uav_active[:, None]
+        formation_on, tolerance = jnp.arange(T + 1) >= 1, verify.Formation.tolerance
+    else:
+        formation, formation_on, tolerance = jnp.zeros((cfg.max_uavs, d)), jnp.zeros(T + 1, bool), 0.0
+    return Instance(
+        start=s.uav_start,
+        goal=s.uav_goal,
+        active=s.uav_active,
+        box_lo=jnp.concatenate([s.box_lo, s.popup_lo]) - m,
+        box_hi=jnp.concatenate([s.box_hi, s.popup_hi]) + m,
+        box_from=jnp.concatenate([ones(s.box_lo.shape[0]), jnp.maximum(-(-s.popup_reveal // step), 1)]),
+        box_active=jnp.concatenate([s.box_active, s.popup_active]),
+        moving_lo=centres - halves - m,
+        moving_hi=centres + halves + m,
+        moving_until=jnp.full(centres.shape[0], lookahead_steps(cfg, step, setup.planner.lookahead), jnp.int32),
+        moving_active=s.intruder_active & known,
+        position_min=jnp.asarray(cfg.lo),
+        position_max=jnp.asarray(cfg.hi),
+        separation=jnp.asarray(setup.safety.uav_separation),
+        fuel_weight=jnp.asarray(fuel_weight(cfg, step)),
+        formation=formation,
+        formation_on=formation_on,
+        formation_tolerance=jnp.asarray(tolerance),
     )
 
 
@@ -276,7 +328,7 @@ def _slacks(cfg: RelaxConfig, inst: Instance, p: jax.Array):
     static_mask = inst.active[:, None, None] & inst.box_active[None, :, None] & (steps >= inst.box_from[:, None])[None]
     mlo, mhi = inst.moving_lo[None, :, 1:], inst.moving_hi[None, :, 1:]
     moving = _faces(mlo - pb, pb - mhi)
-    moving_mask = inst.active[:, None, None] & inst.moving_active[None, :, None] & jnp.ones_like(moving[..., 0], bool)
+    moving_mask = inst.active[:, None, None] & (inst.moving_active[:, None] & (steps <= inst.moving_until[:, None]))[None]
     return static, static_mask, moving, moving_mask
 
 
@@ -387,7 +439,11 @@ def _initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
             s, passed = carry
             p = s[:d]
             passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
-            f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, cruise)
+            # no faster than what covers the distance left in one step, (v + v')/2 dt <= d:
+            # on a coarse plan grid the steering law alone overshoots the goal every step
+            left = jnp.maximum(jnp.sqrt(jnp.sum((goal - p) ** 2)) - 0.5 * lim.goal_tolerance, 0.0)
+            near = jnp.maximum(2 * left / cfg.dt - jnp.sqrt(jnp.sum(s[d:] ** 2)), 0.0)
+            f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, jnp.minimum(cruise, near))
             return (ad @ s + bd @ f, passed), f
 
         return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=T)[1]
@@ -414,9 +470,11 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
     frac = jnp.arange(n) / max(n - 1, 1)
     mus = cfg.penalty[0] * (cfg.penalty[1] / cfg.penalty[0]) ** frac
     taus = cfg.temperature[0] * (cfg.temperature[1] / cfg.temperature[0]) ** frac
+    lim = cfg.vehicle
+    rate = cfg.learning_rate / (lim.f_max / lim.mass * cfg.dt**2 * cfg.horizon**2 / 2)
     # a short second-moment memory: the penalty weight grows 1000-fold, and a long memory of
     # its early gradients would freeze the cost's small ones
-    opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, n, alpha=0.1), b2=0.9)
+    opt = optax.adam(optax.cosine_decay_schedule(rate, n, alpha=0.1), b2=0.9)
     arrivals = jnp.minimum(earliest_arrival(cfg, inst)[None] + jnp.asarray(cfg.arrival_offsets)[:, None], cfg.horizon)
 
     def descend(w, arrive):
@@ -469,30 +527,101 @@ def relax_batch(cfg: RelaxConfig, instances: Instance, key) -> Relaxed:
 
 
 def to_plan(result: Relaxed, inst: Instance, problem: verify.Problem) -> verify.Plan:
-    """ONE instance's relaxed plan as a verify.Plan of the problem's real vehicles and boxes."""
-    r = jax.tree_util.tree_map(np.asarray, result)
-    C, n_fixed = len(problem.vehicles), len(problem.static_boxes) + len(problem.popups)
-    padded = np.asarray(inst.box_lo).shape[0]
-    faces = np.concatenate([r.active_face[:C, :n_fixed], r.active_face[:C, padded: padded + len(problem.moving_boxes)]], 1)
-    arrival = r.arrival_step[:C]
-    return verify.Plan(r.states[:C].astype(float), r.controls[:C].astype(float),
-                       None if np.any(arrival < 0) else arrival.astype(np.int64), faces.astype(np.int64))
+    """ONE instance's relaxed plan as a verify.Plan of the problem's real vehicles and boxes
+    (the instance's masks say which they are, in order)."""
+    r, inst = (jax.tree_util.tree_map(np.asarray, x) for x in (result, inst))
+    vehicles = np.flatnonzero(inst.active)
+    boxes = np.flatnonzero(np.concatenate([inst.box_active, inst.moving_active]))
+    n_boxes = len(problem.static_boxes) + len(problem.popups) + len(problem.moving_boxes)
+    if len(vehicles) != len(problem.vehicles) or len(boxes) != n_boxes:
+        raise ValueError("to_plan: the instance's masks do not match the problem's vehicles and boxes")
+    arrival = r.arrival_step[vehicles]
+    return verify.Plan(r.states[vehicles].astype(float), r.controls[vehicles].astype(float),
+                       None if np.any(arrival < 0) else arrival.astype(np.int64),
+                       r.active_face[vehicles][:, boxes].astype(np.int64))
+
+
+# ---------------------------------------------------------------- planner=relax
+
+
+def scenario_config(setup: Setup) -> RelaxConfig:
+    """The RelaxConfig of `planner=relax`: the scenario's vehicle on the plan grid, the
+    planner's schedule (errors name the planner's field)."""
+    cfg, pl = setup.scenario, setup.planner
+    try:
+        return RelaxConfig(dim=cfg.dim, dt=cfg.dt * pl.step, horizon=plan_horizon(cfg, pl.step), vehicle=cfg.vehicle,
+                           iterations=pl.iterations, restarts=pl.restarts, learning_rate=pl.learning_rate,
+                           margin=pl.margin, arrival_offsets=tuple(pl.arrival_offsets))
+    except ValueError as e:
+        raise ValueError(str(e).replace("relax.", "planner.", 1)) from None
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Planned:
+    """What `planner=relax` decided for one scenario, on its plan grid (T/step + 1 steps).
+
+    instance: the relaxed problem; plan: the relaxation's plan; intruder_centre,
+    intruder_half: (I, T/step + 1, d) m the predicted intruder boxes (before the corner
+    margin); known: (I,) bool, the intruders that had reported when the plan was made.
+    """
+
+    instance: Instance
+    plan: Relaxed
+    intruder_centre: jax.Array
+    intruder_half: jax.Array
+    known: jax.Array
+
+
+def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
+    """`planner=relax` for ONE scenario: at step 0, predict every intruder the tracker has a
+    report of (box: intruder_box + 2σ, thesis 3.34), relax the scenario's MILP on the plan
+    grid, and fly the plan's forces, each held for `step` scenario steps (zero-order hold,
+    so the flight passes exactly through the plan's states)."""
+    cfg, step = setup.scenario, setup.planner.step
+    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.safety.intruder_box, every=step)
+    known = received[0]
+    inst = from_scenario(setup, scenario, boxes, known)
+    result = relax(scenario_config(setup), inst, key)
+    controls = jnp.repeat(result.controls, step, axis=1)
+    ad, bd = discretize(cfg.dim, cfg.dt, cfg.vehicle.mass, cfg.vehicle.damping)
+    states = jax.vmap(lambda s0, u: rollout(ad, bd, s0, u))(scenario.uav_start, controls)
+    return Trajectory(states, controls), Planned(inst, result, boxes[0], boxes[1], known)
 
 
 # ---------------------------------------------------------------- sensitivities
 
 
-def encounter(inst: Instance, intruder: jax.Array, speed_scale, sigma, half_size: float, margin: float = 0.0):
+def tracked_boxes(cfg: RelaxConfig, tracker: TrackerConfig, path: jax.Array, report_error: jax.Array, adsb_sigma,
+                  vel_sigma, half_size: float):
+    """The intruder's box per step as the planner sees it (the `planner=relax` pipeline for
+    one intruder): one ADS-B report at step 0, the true position and velocity plus
+    adsb_sigma·ε m and vel_sigma·ε m/s (ε = report_error (2, d)), Kalman-filtered (thesis
+    3.2.1) with that report noise and predicted over the horizon; centres = the predicted
+    positions (T+1, d), half-sizes = half_size + 2σ (T+1, d) (thesis 3.34). Differentiable
+    in the path and both σ."""
+    d = cfg.dim
+    velocity = jnp.gradient(path, cfg.dt, axis=0)
+    pos = path[:1] + adsb_sigma * report_error[:1]
+    vel = velocity[:1] + vel_sigma * report_error[1:]
+    model = axis_models(tracker, cfg.dt, jnp.full(d, adsb_sigma), jnp.full(d, vel_sigma))
+    estimate = track(tracker, model, pos[:, None], vel[:, None], jnp.ones((1, 1), bool))  # one intruder
+    centre, half = intruder_boxes(model, estimate, 0, cfg.horizon, half_size)
+    return centre[0], half[0]
+
+
+def encounter(cfg: RelaxConfig, inst: Instance, intruder: jax.Array, speed_scale, adsb_sigma, half_size: float,
+              tracker: TrackerConfig = TrackerConfig(), report_error=None, vel_sigma: float = 1.0,
+              margin: float = 0.0) -> Instance:
     """`inst` with its first moving box replaced by one intruder: its true path (T+1, d)
-    flown `speed_scale` times as fast about the middle step, boxed by `half_size` + 2σ(t)
-    with the predicted position's σ(t) = sigma sqrt(1 + t) (ADS-B noise growing with
-    look-ahead, thesis 3.34). Differentiable in speed_scale and sigma."""
-    T = intruder.shape[0] - 1
-    t = jnp.arange(T + 1, dtype=intruder.dtype)
-    path = true_path(intruder, speed_scale)
-    half = (half_size + margin + 2.0 * sigma * jnp.sqrt(1.0 + t))[:, None]
-    return Instance(**{**inst.__dict__, "moving_lo": inst.moving_lo.at[0].set(path - half),
-                       "moving_hi": inst.moving_hi.at[0].set(path + half),
+    flown `speed_scale` times as fast about the middle step, seen through one noisy ADS-B
+    report and the tracker (`tracked_boxes`; report_error defaults to a 1-σ error along
+    every axis), inflated by `margin` (the corner margin)."""
+    error = jnp.ones((2, cfg.dim)) if report_error is None else report_error
+    centre, half = tracked_boxes(cfg, tracker, true_path(intruder, speed_scale), error, adsb_sigma, vel_sigma,
+                                 half_size)
+    return Instance(**{**inst.__dict__, "moving_lo": inst.moving_lo.at[0].set(centre - half - margin),
+                       "moving_hi": inst.moving_hi.at[0].set(centre + half + margin),
                        "moving_active": inst.moving_active.at[0].set(True)})
 
 
@@ -506,18 +635,21 @@ def true_path(intruder: jax.Array, speed_scale) -> jax.Array:
     return (1 - frac) * intruder[lo] + frac * intruder[lo + 1]  # linear, extrapolated at the ends
 
 
-def min_separation(cfg: RelaxConfig, inst: Instance, key, intruder: jax.Array, speed_scale, sigma,
-                   half_size: float) -> jax.Array:
+def min_separation(cfg: RelaxConfig, inst: Instance, key, intruder: jax.Array, speed_scale, adsb_sigma,
+                   half_size: float, **kw) -> jax.Array:
     """() the smallest horizontal distance (m) between any vehicle's relaxed plan and the
-    intruder's TRUE path, for the encounter of `encounter`."""
-    plan = relax(cfg, encounter(inst, intruder, speed_scale, sigma, half_size), key)
+    intruder's TRUE path, for the encounter of `encounter` (kw: its tracker, report_error,
+    vel_sigma, margin)."""
+    plan = relax(cfg, encounter(cfg, inst, intruder, speed_scale, adsb_sigma, half_size, **kw), key)
     gap = plan.states[:, :, :2] - true_path(intruder, speed_scale)[None, :, :2]
     dist = jnp.sqrt(jnp.sum(gap**2, -1) + 1e-9)
     return jnp.min(jnp.where(inst.active[:, None], dist, jnp.inf))
 
 
-def separation_sensitivity(cfg: RelaxConfig, inst: Instance, key, intruder, speed_scale, sigma, half_size: float):
+def separation_sensitivity(cfg: RelaxConfig, inst: Instance, key, intruder, speed_scale, adsb_sigma,
+                           half_size: float, **kw):
     """The minimum separation and its gradient with respect to (intruder speed scale, ADS-B
-    σ), through the relaxation's optimisation and the rollout: (value, (d/dspeed, d/dσ))."""
-    f = lambda s, g: min_separation(cfg, inst, key, intruder, s, g, half_size)
-    return jax.value_and_grad(f, argnums=(0, 1))(speed_scale, sigma)
+    position σ), through the ADS-B report, the Kalman filter and prediction, the
+    relaxation's optimisation and the rollout: (value, (d/dspeed, d/dσ))."""
+    f = lambda s, g: min_separation(cfg, inst, key, intruder, s, g, half_size, **kw)
+    return jax.value_and_grad(f, argnums=(0, 1))(speed_scale, adsb_sigma)

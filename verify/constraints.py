@@ -89,7 +89,8 @@ class Obstacle:
 
 def obstacles_at(problem: Problem, t: int, hidden: bool = False) -> list[Obstacle]:
     """Every box a vehicle must stay out of at step t >= 1 (with `hidden`, also the
-    pop-ups not revealed yet, e.g. to name the faces of a plan)."""
+    pop-ups not revealed yet and the moving boxes past their `until`, e.g. to name the
+    faces of a plan)."""
     m = problem.corner_margin
     out = []
     for j, b in enumerate(problem.static_boxes):
@@ -100,6 +101,8 @@ def obstacles_at(problem: Problem, t: int, hidden: bool = False) -> list[Obstacl
             out.append(Obstacle("popup", j, base + j, b.lo - m, b.hi + m))
     base += len(problem.popups)
     for j, b in enumerate(problem.moving_boxes):
+        if not hidden and b.until is not None and t > b.until:
+            continue
         half = b.half_size[t] + m
         out.append(Obstacle("moving_box", j, base + j, b.center[t] - half, b.center[t] + half))
     return out

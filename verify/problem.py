@@ -57,11 +57,14 @@ class MovingBox:
     """An intruder's predicted box per step (thesis 3.34, MODELS §2).
 
     center: (T+1, dim) m predicted centre; half_size: (T+1, dim) m, the separation
-    minimum plus 2 sigma of the predicted position.
+    minimum plus 2 sigma of the predicted position; until: the last step the box counts
+    (None: every step), e.g. the end of the look-ahead beyond which a prediction is too
+    uncertain to plan against.
     """
 
     center: np.ndarray
     half_size: np.ndarray
+    until: int | None = None
 
 
 @dataclass(frozen=True)
@@ -288,7 +291,12 @@ def problem_from_dict(d: Any) -> Problem:
         half = _array(_get(b, "half_size", p), f"{p}.half_size", (horizon + 1, dim))
         if np.any(half <= 0):
             raise ContractError(f"{p}.half_size", "must be > 0 everywhere")
-        moving.append(MovingBox(center, half))
+        until = b.get("until")
+        if until is not None:
+            until = _number(until, f"{p}.until", ge=0, integer=True)
+            if until > horizon:
+                raise ContractError(f"{p}.until", f"must be <= horizon = {horizon}, got {until}")
+        moving.append(MovingBox(center, half, until))
 
     formation = None
     raw_formation = d.get("formation")
@@ -372,7 +380,8 @@ def problem_to_dict(problem: Problem) -> dict:
             {"lo": _plain(b.lo), "hi": _plain(b.hi), "reveal_step": b.reveal_step} for b in problem.popups
         ],
         "moving_boxes": [
-            {"center": _plain(b.center), "half_size": _plain(b.half_size)} for b in problem.moving_boxes
+            {"center": _plain(b.center), "half_size": _plain(b.half_size),
+             **({} if b.until is None else {"until": b.until})} for b in problem.moving_boxes
         ],
         "vehicle_separation": problem.vehicle_separation,
         "corner_margin": problem.corner_margin,
@@ -404,6 +413,8 @@ def plan_from_dict(d: Any, problem: Problem | None = None) -> Plan:
             raise ContractError("arrival_step", f"must lie in [0, {n_steps1 - 1}]")
     face = d.get("active_face")
     if face is not None:
+        if np.asarray(face).shape == (n_vehicles, 0):  # no boxes: JSON's [[], ...] lost the step axis
+            face = np.zeros((n_vehicles, 0, n_steps1), np.int64)
         face = _array(face, "active_face", (n_vehicles, None, n_steps1), dtype=np.int64)
         if np.any((face < 0) | (face >= 2 * dim)):
             raise ContractError("active_face", f"must lie in [0, {2 * dim - 1}]")

@@ -291,9 +291,13 @@ def repair(problem: Problem, plan: Plan, tighten: float = 1e-3, free_arrival: bo
         return None, milp.infeasible
     s = milp.scip
     arrival_vars = {v.name for row in milp.reached for v in row if not isinstance(v, int)}
+    # a minimum-speed face is left free where the plan picks it: its covering row forces it
+    # only before the arrival, and a fixed 1 would hold the speed after it too
+    speed_vars = {z.name for zs in milp.min_speed.values() for _, z in zs}
     for var, x in plan_values(milp, plan, controls=False, pick_one=True):
-        if not (free_arrival and var.name in arrival_vars):
-            s.fixVar(var, round(x))
+        if free_arrival and var.name in arrival_vars or var.name in speed_vars and round(x) == 1:
+            continue
+        s.fixVar(var, round(x))
     s.setParam("limits/time", 30.0)
     s.optimize()
     if s.getNSols() == 0:
