@@ -3,7 +3,7 @@ import jax
 # References (filterpy, scipy, hand calculations) are float64; so are the exactness tests.
 jax.config.update("jax_enable_x64", True)
 
-import pytest  # noqa: E402
+import pytest
 
 
 @pytest.fixture(scope="session")

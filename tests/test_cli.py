@@ -186,7 +186,8 @@ def test_relax_planner_certifies_a_sample_and_resumes(tmp_path):
     proc = uavjax_eval(*args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     run = tmp_path / "run"
-    rows = list(csv.DictReader(open(run / "scenarios.csv")))
+    with open(run / "scenarios.csv") as f:
+        rows = list(csv.DictReader(f))
     assert all(r["relax_cost"] and r["relax_violation"] for r in rows)
     assert [bool(r["scip_cold_s"]) for r in rows] == [True, True, False, False, False, False]
     summary = json.loads((run / "summary.json").read_text())

@@ -112,7 +112,7 @@ def test_separation_gradient_through_the_tracker_matches_central_differences():
     intruder = jnp.asarray(p.moving_boxes[0].center)
     key, tracker = jax.random.key(0), TrackerConfig(accel_psd_h=0.5)
     error = jnp.array([[1.0, -0.5], [0.3, 0.8]])
-    kw = dict(tracker=tracker, report_error=error, vel_sigma=0.5)
+    kw = {"tracker": tracker, "report_error": error, "vel_sigma": 0.5}
     sensitivity = jax.jit(lambda s, g: R.separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0, **kw))
     value, grads = sensitivity(1.0, 8.0)
     f = lambda s, g: sensitivity(s, g)[0]  # the same compiled function for the differences
@@ -179,7 +179,7 @@ def test_the_scenario_instance_is_the_problem_instance(relax_run):
 
 
 def test_the_flight_passes_through_the_plan_states(relax_run):
-    setup, out = relax_run
+    _, out = relax_run
     flown, plan = out.flight.states, out.planned.plan.states  # (n, C, T+1, 2d), (n, C, T/3+1, 2d)
     np.testing.assert_allclose(flown[:, :, ::3], plan, rtol=1e-5, atol=1e-2)
     np.testing.assert_array_equal(out.flight.controls[:, :, ::3], out.planned.plan.controls)

@@ -56,7 +56,7 @@ def plan_horizon(cfg: ScenarioConfig, step: int) -> int:
 
 def lookahead_steps(cfg: ScenarioConfig, step: int, lookahead: float) -> int:
     """The last plan step within `lookahead` seconds (at most the plan horizon)."""
-    return min(int(math.floor(lookahead / (cfg.dt * step) + 1e-9)), plan_horizon(cfg, step))
+    return min(math.floor(lookahead / (cfg.dt * step) + 1e-9), plan_horizon(cfg, step))
 
 
 def to_problem(setup: Setup, scenario: Scenario, boxes=None, step: int = 1, known=None,

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 from .dynamics import VehicleLimits, discretize, safe_norm
 from .scenario import Scenario, ScenarioConfig
 
-
 NAMES = ("straight", "relax")
 
 

@@ -84,7 +84,7 @@ def certified_figure(path: Path, records: list[dict]) -> None:
     warm = np.array([r["warm"]["time_s"] for r in records])
     solved = np.array([r["cold"]["status"] in ("optimal", "gap_limit") for r in records])
     left.loglog(cold[solved], warm[solved], "o", label="solved")
-    left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="not solved in the limit / infeasible")
+    left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="cold: not solved within the limit / infeasible")
     span = [min(cold.min(), warm.min()) / 1.5, max(cold.max(), warm.max()) * 1.5]
     left.plot(span, span, "k--", lw=0.8, label="no speed-up")
     left.set(xlabel="SCIP cold (s)", ylabel="SCIP warm-started (s)", title="time to SCIP's result")

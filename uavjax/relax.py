@@ -611,15 +611,16 @@ def tracked_boxes(cfg: RelaxConfig, tracker: TrackerConfig, path: jax.Array, rep
 
 
 def encounter(cfg: RelaxConfig, inst: Instance, intruder: jax.Array, speed_scale, adsb_sigma, half_size: float,
-              tracker: TrackerConfig = TrackerConfig(), report_error=None, vel_sigma: float = 1.0,
+              tracker: TrackerConfig | None = None, report_error=None, vel_sigma: float = 1.0,
               margin: float = 0.0) -> Instance:
     """`inst` with its first moving box replaced by one intruder: its true path (T+1, d)
     flown `speed_scale` times as fast about the middle step, seen through one noisy ADS-B
     report and the tracker (`tracked_boxes`; report_error defaults to a 1-σ error along
-    every axis), inflated by `margin` (the corner margin)."""
+    every axis; tracker defaults to `TrackerConfig()`), inflated by `margin` (the corner
+    margin)."""
     error = jnp.ones((2, cfg.dim)) if report_error is None else report_error
-    centre, half = tracked_boxes(cfg, tracker, true_path(intruder, speed_scale), error, adsb_sigma, vel_sigma,
-                                 half_size)
+    path = true_path(intruder, speed_scale)
+    centre, half = tracked_boxes(cfg, tracker or TrackerConfig(), path, error, adsb_sigma, vel_sigma, half_size)
     return Instance(**{**inst.__dict__, "moving_lo": inst.moving_lo.at[0].set(centre - half - margin),
                        "moving_hi": inst.moving_hi.at[0].set(centre + half + margin),
                        "moving_active": inst.moving_active.at[0].set(True)})
