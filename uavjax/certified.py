@@ -4,7 +4,8 @@ a run, repaired, checked exactly and solved by SCIP cold and warm-started.
 Each sampled scenario becomes a bundle file (its `verify.Problem` on the plan grid and the
 relaxation's `verify.Plan`), so anyone can re-run `uavjax certify` on it; each result is
 one JSON record written as soon as it is known, so an interrupted run keeps what it has.
-numpy and verify only here: the JAX side has already produced the bundles.
+Only `write_bundles` touches JAX output (numpy copies of it); the certification itself is
+numpy and verify.
 """
 
 from __future__ import annotations

@@ -224,8 +224,9 @@ def _finite_min(a: np.ndarray, axes) -> np.ndarray:
     return np.min(a, axis=axes, initial=np.inf)
 
 
-def scenario_rows(r: dict, certified: dict | None = None) -> list[dict]:
-    """One flat record per scenario (`certified`: the sample's extra columns by index)."""
+def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
+    """One flat record per scenario (`sample_columns`: the certified sample's extra
+    columns, by scenario index; blank for the others)."""
     per = {
         "uavs": r["n_uavs"],
         "intruders": r["n_intruders"],
@@ -250,9 +251,9 @@ def scenario_rows(r: dict, certified: dict | None = None) -> list[dict]:
         per["relax_violation"] = r["p_violation"]
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
-    if certified:
-        blank = {k: np.nan for k in next(iter(certified.values()))}
-        rows = [{**row, **{k: float(v) for k, v in certified.get(row["index"], blank).items()}} for row in rows]
+    if sample_columns:
+        blank = {k: np.nan for k in next(iter(sample_columns.values()))}
+        rows = [{**row, **{k: float(v) for k, v in sample_columns.get(row["index"], blank).items()}} for row in rows]
     return rows
 
 

@@ -79,10 +79,12 @@ def certified_figure(path: Path, records: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from verify.solve import DECIDED
+
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
     cold = np.array([r["cold"]["time_s"] for r in records])
     warm = np.array([r["warm"]["time_s"] for r in records])
-    solved = np.array([r["cold"]["status"] in ("optimal", "gap_limit") for r in records])
+    solved = np.array([r["cold"]["status"] in DECIDED for r in records])
     left.loglog(cold[solved], warm[solved], "o", label="solved")
     left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="cold: not solved within the limit / infeasible")
     span = [min(cold.min(), warm.min()) / 1.5, max(cold.max(), warm.max()) * 1.5]

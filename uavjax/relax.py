@@ -6,15 +6,16 @@ ONE instance at a time (vmap at the edge). The instance is the MILP's own data
 - decision variables: unconstrained w (C, T, d); the force f = f_max w / sqrt(1 + |w|²)
   horizontally (inside the circle, so inside the force H-gon of 3.33) and
   fz = mid + half tanh(w_z) vertically, so the force limits always hold;
-- cost: a smooth arrival surrogate Σ_t sigmoid((dist_t - tol)/τ) (it counts the steps
-  spent outside the goal window, = the arrival step for a plan that holds its goal,
-  thesis 3.38) + ε Σ sqrt(f² + η) (fuel, 3.1);
-- every other constraint is a squared hinge with a margin, weighted by μ: speed H-gon
-  and vertical speed, the minimum speed before arrival, the airspace, boxes and intruder
-  boxes as a smooth max (τ log Σ exp(slack/τ)) over the face slacks, vehicle separation
-  as a smooth max over axes, the formation, and the goal window at T;
+- arrival: not smoothed; every vehicle descends once per candidate arrival step (its
+  earliest possible arrival + each of `arrival_offsets`), each candidate adding the hold
+  constraint "inside the goal window from step a to T" (thesis 3.38) as a penalty;
+- cost: ε Σ sqrt(f² + η) (fuel, 3.1) + μ Σ penalties: every other constraint is a squared
+  hinge with a margin: speed H-gon and vertical speed, the minimum speed before arrival,
+  the airspace, boxes and intruder boxes as a smooth max (τ log Σ exp(slack/τ)) over the
+  face slacks, vehicle separation as a smooth max over axes, the formation;
 - continuation: μ grows and τ shrinks geometrically over the iterations; several random
-  restarts per instance run in the same vmap and the best one is kept.
+  restarts per instance run in the same vmap; each vehicle keeps its cheapest candidate
+  that meets its own constraints (docs/models.md, "The relaxation").
 """
 
 from __future__ import annotations
