@@ -3,6 +3,7 @@
 import jax
 
 from uavjax.bench import eval as eval_bench
+from uavjax.bench import proofs as proofs_bench
 from uavjax.bench import tracking as tracking_bench
 from uavjax.bench import verify as verify_bench
 
@@ -33,3 +34,10 @@ def test_verify_bench_agrees_with_plain_and_reports_a_ratio(capsys):
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())
     assert fields["exact_violations"] == "0" and fields["plain_timeouts"] == "0"
+
+
+def test_proofs_bench_checks_its_proofs_and_reports_a_ratio(capsys, tmp_path):
+    proofs_bench.main(["--seeds", "1", "--no-coupled", "--out", str(tmp_path)])
+    line = last_line(capsys)
+    assert line.startswith("ratio=")
+    assert dict(kv.split("=") for kv in line.split())["valid"] == "1/1"

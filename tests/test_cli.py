@@ -163,6 +163,20 @@ def test_certify_exit_codes_and_certificate(tmp_path):
     cert = json.loads((tmp_path / "cert.json").read_text())
     assert cert["kind"] == "certificate" and cert["verdict"] == "certified" and cert["gap"] <= 1e-4
     assert (tmp_path / "m.mps").stat().st_size > 0
+    proved = certify("plan.json", "--problem", "problem.json", "--proof", "proof")
+    assert proved.returncode == 0 and "proof: proof (no plan costs less than" in proved.stdout, proved.stderr
+
+    def check_proof(*a):
+        return subprocess.run([sys.executable, "-m", "uavjax.cli", "check-proof", *a], cwd=tmp_path,
+                              capture_output=True, text=True)
+
+    valid = check_proof("proof", "--problem", "problem.json")
+    assert valid.returncode == 0 and valid.stdout.startswith("VALID"), valid.stdout + valid.stderr
+    manifest = json.loads((tmp_path / "proof/proof.json").read_text())
+    (tmp_path / "proof/proof.json").write_text(json.dumps({**manifest, "lower_bound": manifest["upper_bound"]}))
+    invalid = check_proof("proof", "--problem", "bundle.json")
+    assert invalid.returncode == 1 and invalid.stdout.startswith("INVALID: proof.json.lower_bound: claims")
+    assert check_proof("nowhere", "--problem", "problem.json").returncode == 3
     bundled = certify("bundle.json", "--json")
     assert bundled.returncode == 0 and json.loads(bundled.stdout)["verdict"] == "certified"
     bad = certify("bad.json", "--problem", "problem.json")

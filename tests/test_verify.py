@@ -35,8 +35,19 @@ def problem(vehicles, horizon, boxes=(), **kw):
 # ---------------------------------------------------------------- brute force
 
 
+_BRUTE_FORCE: dict = {}
+
+
 def brute_force(p: verify.Problem) -> float:
-    """The optimum by enumerating arrival steps, box faces and separation faces, one LP each.
+    """The optimum by enumerating arrival steps, box faces and separation faces, one LP each
+    (memoised per problem object: test_proof reuses the instances below)."""
+    if id(p) not in _BRUTE_FORCE:
+        _BRUTE_FORCE[id(p)] = (p, _brute_force(p))
+    return _BRUTE_FORCE[id(p)][1]
+
+
+def _brute_force(p: verify.Problem) -> float:
+    """Enumeration of arrival steps, box faces and separation faces, one LP each.
 
     Variables per vehicle: forces f (T, 2) and |f| slacks w (T, 2). States are affine in f
     through the undamped zero-order hold x' = Ad x + Bd f.

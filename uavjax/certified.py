@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import verify
-from verify.solve import DECIDED
+from verify.solving import DECIDED
 
 
 def bundle_paths(folder: Path, tag: str, indices) -> list[Path]:

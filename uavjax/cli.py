@@ -1,5 +1,6 @@
 """The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps),
-`uavjax validate PROBLEM.json [PLAN.json]` and `uavjax certify PLAN.json --problem PROBLEM.json`."""
+`uavjax validate PROBLEM.json [PLAN.json]`, `uavjax certify PLAN.json --problem PROBLEM.json [--proof DIR]`
+and `uavjax check-proof DIR --problem PROBLEM.json`."""
 
 from __future__ import annotations
 
@@ -19,7 +20,12 @@ commands:
   certify PLAN.json --problem PROBLEM.json   (or certify BUNDLE.json)
                      exact feasibility and the optimality gap of a plan; exit 0
                      certified, 1 violated / infeasible / suboptimal, 2 undecided
-                     within the limits, 3 bad input (certify --help for options)
+                     within the limits, 3 bad input (certify --help for options);
+                     --proof DIR also writes a VIPR proof of the bound
+  check-proof DIR --problem PROBLEM.json
+                     re-check a proof in exact rational arithmetic, no solver:
+                     VALID and the proven bounds (exit 0), or the first reason it
+                     is not (exit 1); 3 bad input
 """
 
 
@@ -63,6 +69,9 @@ def certify(args: list[str]) -> None:
     parser.add_argument("--out", metavar="PATH", help="write the certificate JSON here")
     parser.add_argument("--json", action="store_true", help="print the certificate JSON instead of a summary")
     parser.add_argument("--verbose", action="store_true", help="show SCIP's log while it solves")
+    parser.add_argument("--proof", metavar="DIR", help="also write a VIPR proof that no plan is cheaper than the "
+                        "proven bound (uavjax check-proof re-checks it)")
+    parser.add_argument("--proof-gap", type=float, default=1e-3, help="relative gap the proof aims for (default 1e-3)")
     a = parser.parse_args(args)
     import verify
 
@@ -73,6 +82,7 @@ def certify(args: list[str]) -> None:
     try:
         limits = verify.Limits(time_limit=a.time_limit, gap=a.gap, node_limit=a.node_limit, threads=a.threads,
                                verbose=a.verbose)
+        proof_limits = verify.ProofLimits(gap=a.proof_gap, time_limit=a.time_limit)
         if a.problem is None:
             problem, plan = verify.load_bundle(a.plan)
         else:
@@ -88,7 +98,41 @@ def certify(args: list[str]) -> None:
     if a.out:
         verify.write_atomic(a.out, lambda f: f.write(cert.to_json(problem).encode()))
     print(cert.to_json(problem) if a.json else cert.summary())
+    if a.proof:
+        best = cert.better if cert.better is not None else plan if cert.feasibility.feasible else None
+        if best is None:
+            print("proof: not written, no exactly feasible plan to bound", file=sys.stderr)
+        else:
+            proof = verify.prove(problem, best, a.proof, proof_limits)
+            print(f"proof: {a.proof} (no plan costs less than {float(proof.lower_bound):.9g}; the "
+                  f"{'better ' if best is not plan else ''}plan costs {float(proof.upper_bound):.9g}; proven gap "
+                  f"{proof.gap:.3g}; {len(proof.parts)} part(s), {proof.nodes} nodes, {proof.seconds:.1f} s)",
+                  file=sys.stderr if a.json else sys.stdout)
     raise SystemExit(cert.exit_code)
+
+
+def check_proof(args: list[str]) -> None:
+    """`uavjax check-proof DIR --problem PROBLEM.json`: exit 0 VALID, 1 not, 3 bad input."""
+    parser = _Parser(prog="uavjax check-proof", description="Re-check a proof in exact arithmetic, with no solver.")
+    parser.add_argument("directory", help="the proof directory (uavjax certify --proof DIR)")
+    parser.add_argument("--problem", required=True, help="problem JSON, or a bundle JSON holding it")
+    a = parser.parse_args(args)
+    import verify
+
+    if not Path(a.directory, "proof.json").is_file():
+        print(f"uavjax check-proof: {a.directory}: no proof.json in this directory", file=sys.stderr)
+        raise SystemExit(3)
+    try:
+        problem = verify.load_problem(a.problem)
+    except verify.ContractError as e:
+        try:
+            problem, _ = verify.load_bundle(a.problem)
+        except verify.ContractError:
+            print(f"uavjax check-proof: {e}", file=sys.stderr)
+            raise SystemExit(3) from None
+    result = verify.check_proof(a.directory, problem)
+    print(result.describe())
+    raise SystemExit(0 if result.valid else 1)
 
 
 def conf_dir() -> str:
@@ -164,6 +208,8 @@ def main(argv: list[str] | None = None) -> None:
         validate(args)
     elif command == "certify":
         certify(args)
+    elif command == "check-proof":
+        check_proof(args)
     else:
         print(f"uavjax: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
         raise SystemExit(2)

@@ -79,7 +79,7 @@ def certified_figure(path: Path, records: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from verify.solve import DECIDED
+    from verify.solving import DECIDED
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
     cold = np.array([r["cold"]["time_s"] for r in records])

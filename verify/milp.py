@@ -23,9 +23,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pyscipopt import Model, quicksum
-
+from . import linear
 from .constraints import axis_dynamics, formation_steps, hgon, hgon_axis_extent, obstacles_at
+from .linear import quicksum
 from .problem import Plan, Problem, validate
 
 
@@ -108,12 +108,15 @@ class Milp:
     2k+1: p_k >= bound; separations: (i, j, t) -> [(face, binary or 1, s)], face 2k:
     p_i,k - p_j,k <= -s, 2k+1: >= s; min_speed: (c, t) -> [(h, binary)];
     visits: (c, w) -> [(t, binary)]. infeasible: why no plan can exist, when building
-    already found out (then `scip` holds an empty model).
+    already found out (then the models are empty).
+    linear: the rows as plain data (`verify.linear`, what proofs speak of); scip: the same
+    model in SCIP after `build` (None after `model`), when the variables above are SCIP's.
     """
 
     problem: Problem
     formulation: Formulation
-    scip: Model
+    linear: linear.Model
+    scip: object = None
     position: list = field(default_factory=list)
     velocity: list = field(default_factory=list)
     force: list = field(default_factory=list)
@@ -128,32 +131,52 @@ class Milp:
 
     @property
     def n_binaries(self) -> int:
-        return sum(1 for v in self.scip.getVars() if v.vtype() == "BINARY")
+        return sum(1 for v in self.linear.vars if v.vtype() == "BINARY")
 
 
 class _Infeasible(Exception):
     pass
 
 
-def build(problem: Problem, formulation: Formulation = TIGHT) -> Milp:
-    """The MILP of `problem` (thesis 3.1-3.39) in the given formulation."""
+def model(problem: Problem, formulation: Formulation = TIGHT) -> Milp:
+    """The MILP of `problem` (thesis 3.1-3.39) as plain rows, no solver: `Milp.linear`, with
+    `verify.linear.Var`s in the fields."""
     validate(problem)
-    scip = Model("uavjax")
-    scip.hideOutput()
-    milp = Milp(problem, formulation, scip)
+    milp = Milp(problem, formulation, linear.Model("uavjax"))
     try:
         _Builder(milp).run()
     except _Infeasible as e:
         milp.infeasible = str(e)
-        milp.scip = Model("uavjax-infeasible")
-        milp.scip.hideOutput()
+        milp.linear = linear.Model("uavjax-infeasible")
     return milp
+
+
+def build(problem: Problem, formulation: Formulation = TIGHT) -> Milp:
+    """The MILP of `problem` (thesis 3.1-3.39) in SCIP: `model`'s rows, the fields now SCIP's variables."""
+    milp = model(problem, formulation)
+    milp.scip, of = linear.to_scip(milp.linear)
+    if milp.infeasible:
+        return milp
+    for name in ("position", "velocity", "force", "fuel", "reached", "arrival", "faces", "separations", "min_speed",
+                 "visits"):
+        setattr(milp, name, _mapped(getattr(milp, name), of))
+    return milp
+
+
+def _mapped(x, of: dict):
+    if isinstance(x, (linear.Var, linear.Expr)):
+        return linear.scip_expr(x, of)
+    if isinstance(x, dict):
+        return {k: _mapped(v, of) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(_mapped(v, of) for v in x)
+    return x
 
 
 class _Builder:
     def __init__(self, milp: Milp):
         self.m, self.p, self.f = milp, milp.problem, milp.formulation
-        self.s = milp.scip
+        self.s = milp.linear
         self.delta = self.f.tighten
         C = len(self.p.vehicles)
         if self.f.reach:

@@ -13,6 +13,7 @@ JSON carries a `schema_version`. Loading validates every field and raises
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -422,6 +423,25 @@ def plan_from_dict(d: Any, problem: Problem | None = None) -> Plan:
     if problem is not None:
         check_plan(plan, problem)
     return plan
+
+
+def restrict(problem: Problem, vehicles) -> Problem:
+    """The problem of a subset of its vehicles: their own constraints, the separations among
+    them, the formation only when all stay. Dropping constraints makes it a relaxation: the
+    sum of the subsets' optima over a partition of the vehicles bounds the optimum below."""
+    vehicles = [int(c) for c in vehicles]
+    if not vehicles or len(set(vehicles)) != len(vehicles) or not all(0 <= c < len(problem.vehicles) for c in vehicles):
+        raise ContractError(f"vehicles: a nonempty set of distinct indices below {len(problem.vehicles)}, got {vehicles}")
+    keep = vehicles == list(range(len(problem.vehicles)))
+    return dataclasses.replace(problem, vehicles=tuple(problem.vehicles[c] for c in vehicles),
+                               formation=problem.formation if keep else None)
+
+
+def restrict_plan(plan: Plan, vehicles) -> Plan:
+    """The plan of a subset of its vehicles (`restrict`)."""
+    idx = [int(c) for c in vehicles]
+    return Plan(plan.states[idx], plan.controls[idx], None if plan.arrival_step is None else plan.arrival_step[idx],
+                None if plan.active_face is None else plan.active_face[idx])
 
 
 def validate(problem: Problem, plan: Plan | None = None) -> None:

@@ -18,7 +18,7 @@ import pyscipopt
 from .exact import Feasibility, check
 from .milp import TIGHT, Formulation, build
 from .problem import SCHEMA_VERSION, Plan, Problem, plan_to_dict
-from .solve import Limits, Solution, repair, solve
+from .solving import Limits, Solution, repair, solve
 
 VERDICTS = {"certified": 0, "violated": 1, "infeasible": 1, "suboptimal": 1, "undecided": 2}
 MAX_LISTED = 200  # violations listed in the JSON; the count is always complete

@@ -20,7 +20,7 @@ from pyscipopt import SCIP_PARAMSETTING, quicksum
 
 from .exact import simulate
 from .milp import TIGHT, Milp, arrival_steps, build, plan_values, solution_plan
-from .problem import Plan, Problem, check_plan
+from .problem import Plan, Problem, check_plan, restrict, restrict_plan
 
 DECIDED = ("optimal", "gap_limit")
 _STATUS = {"optimal": "optimal", "infeasible": "infeasible", "timelimit": "time_limit", "nodelimit": "node_limit",
@@ -174,18 +174,6 @@ def _arrival_cut(milp: Milp, plan: Plan) -> None:
     milp.scip.addCons(quicksum(steps) <= int(arrival.sum()), name="incumbent_arrival")
 
 
-def _single(problem: Problem, c: int) -> Problem:
-    return dataclasses.replace(problem, vehicles=(problem.vehicles[c],), formation=None)
-
-
-def _slice(plan: Plan | None, c: int) -> Plan | None:
-    if plan is None:
-        return None
-    return Plan(plan.states[c : c + 1], plan.controls[c : c + 1],
-                None if plan.arrival_step is None else plan.arrival_step[c : c + 1],
-                None if plan.active_face is None else plan.active_face[c : c + 1])
-
-
 def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start_kind: str) -> Solution:
     """One SCIP run of `milp`."""
     if milp.infeasible:
@@ -234,8 +222,8 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
         return _run(milp, limits, left(), start, start_kind)
     parts = []
     for c in range(len(p.vehicles)):
-        sub = build(_single(p, c), milp.formulation)
-        sol = _run(sub, limits, left(), _slice(start, c), start_kind)
+        sub = build(restrict(p, [c]), milp.formulation)
+        sol = _run(sub, limits, left(), None if start is None else restrict_plan(start, [c]), start_kind)
         if sol.status == "infeasible":
             reason = sol.reason.replace("vehicles[0]", f"vehicles[{c}]")
             return dataclasses.replace(sol, reason=reason, time_s=time.perf_counter() - t0, runs=len(parts) + 1)
