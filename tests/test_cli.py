@@ -113,7 +113,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import signal
     import time
 
-    args = ["eval", "planner=straight", "n_scenarios=1024", "chunk_size=64", "scenario.horizon=40", "progress=false", "plot=false",
+    args = ["eval", "planner=straight", "n_scenarios=512", "chunk_size=32", "scenario.horizon=40", "progress=false", "plot=false",
             "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     proc = subprocess.Popen([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
@@ -129,7 +129,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())
-    assert summary["timing"]["scenarios_computed"] == 1024 - 64 * saved
+    assert summary["timing"]["scenarios_computed"] == 512 - 32 * saved
 
 
 def test_scenarios_without_intruders_boxes_or_popups(tmp_path):

@@ -12,7 +12,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from test_verify import CROSSING_PAIR, ONE_BOX, brute_force, problem, vehicle
+from test_verify import CROSSING_PAIR, ONE_BOX, SMALL, brute_force, problem, vehicle
 
 import verify
 from verify import vipr
@@ -100,14 +100,25 @@ def optimal_plan(p):
     return plan
 
 
+def every_family():
+    """A waypoint, a pop-up and a minimum speed; a fixed formation of two."""
+    v = dataclasses.replace(SMALL.vehicles[0], waypoints=np.array([[50.0, -25.0]]), v_min=3.0)
+    visits = dataclasses.replace(SMALL, vehicles=(v,),
+                                 popups=(verify.PopUp(np.array([45.0, -5.0]), np.array([55.0, 5.0]), 3),))
+    a, b = vehicle((0, 0), (10, 0), (60, 0)), vehicle((0, 20), (10, 0), (60, 20))
+    formation = problem([a, b], 7, boxes=[((20, 30), (40, 50))],
+                        formation=verify.Formation(np.array([[0.0, 0], [0, 20]]), "fixed", 0.5))
+    return [visits, formation]
+
+
 @pytest.fixture(scope="module")
 def proofs(tmp_path_factory):
     """(problem, plan, directory) of proofs: one box, a coupled pair (decomposed and not),
-    and 1-UAV reference instances with the intruder."""
+    1-UAV reference instances with the intruder, and every other constraint family."""
     out = []
     small = [crossing(s, n_vehicles=1, n_boxes=3) for s in (1, 2)]
     for n, (p, decompose) in enumerate([(ONE_BOX, True), (CROSSING_PAIR, True), (CROSSING_PAIR, False),
-                                         *[(q, True) for q in small]]):
+                                         *[(q, True) for q in small + every_family()]]):
         plan = optimal_plan(p)
         d = tmp_path_factory.mktemp(f"proof{n}")
         prove(p, plan, d, dataclasses.replace(EXACT, decompose=decompose))
@@ -126,6 +137,15 @@ def test_proofs_of_optimal_plans_check_valid_and_bound_the_brute_force_optimum(p
     assert float(coupled.lower_bound) == pytest.approx(brute_force(CROSSING_PAIR), abs=1e-6)  # gap 0: tight
     one_box = verify.check_proof(proofs[0][2], ONE_BOX)
     assert float(one_box.lower_bound) == pytest.approx(brute_force(ONE_BOX), abs=1e-6)
+
+
+def test_exact_proofs_close_on_the_optimum_of_every_constraint_family(proofs):
+    for p, plan, d in proofs[2:]:  # one tree each (a formation is never split)
+        result = verify.check_proof(d, p)
+        assert result.valid, result.reason
+        optimum = verify.solve(verify.build(p), verify.Limits(gap=0.0, time_limit=60.0)).objective
+        assert float(result.lower_bound) == pytest.approx(optimum, abs=1e-6)
+        assert result.parts == 1
 
 
 def test_a_claim_above_the_proven_bound_is_rejected(proofs, tmp_path):

@@ -45,7 +45,8 @@ _INTEGRAL = 1e-6
 class ProofLimits:
     """gap: relative gap (cost - bound) / cost at which a node counts as closed; time_limit s
     and node_limit for the whole proof (when reached, every open node becomes a leaf with
-    its own bound: the proof stays valid, only weaker); decompose: one proof per vehicle."""
+    its own bound: the proof stays valid, only weaker); decompose: one proof per vehicle
+    when no formation ties them together."""
 
     gap: float = 1e-3
     time_limit: float = 60.0
@@ -81,14 +82,14 @@ class Proof:
 class _Node:
     kind: str  # "bound", "infeasible" or "branch"
     bound: Fraction | None = None  # None: no plan in this node
-    rows: list = field(default_factory=list)  # [(CON index, multiplier)]
-    reduced: dict = field(default_factory=dict)  # variable -> r_j
+    rows: list = field(default_factory=list)  # [(CON index, multiplier · 2^B)]
+    reduced: dict = field(default_factory=dict)  # variable -> r_j · 2^(S+B)
     var: int = -1
     children: tuple = ()
 
 
 class _Tree:
-    """The branch-and-bound of one part; `run` returns the root `_Node`."""
+    """The branch-and-bound of one part: `node({})` explores the tree and returns its root."""
 
     def __init__(self, milp, upper: Fraction, limits: ProofLimits, deadline: float):
         self.milp, self.limits, self.deadline = milp, limits, deadline
@@ -98,7 +99,7 @@ class _Tree:
         self.hi = [c.rhs for c in v.constraints[1 : v.n_bounds : 2]]
         self.c = dict(v.objective)
         self.upper = upper
-        self.binaries = [j for j in v.integers]
+        self.binaries = list(v.integers)
         n = len(v.variables)
         self.lp = LP("proof", "minimize")
         inf = self.lp.infinity()
@@ -108,9 +109,26 @@ class _Tree:
         self.lp.addRows([[(var.index, a) for var, a in r.terms.items()] for r in rows],
                         [r.lhs if math.isfinite(r.lhs) else -inf for r in rows],
                         [r.rhs if math.isfinite(r.rhs) else inf for r in rows])
-        self.coefs = []
+        # every number is a float's exact value, a dyadic rational: times 2^S they are
+        # integers, and the bounds below are sums of integer products (no gcd per step)
+        numbers = [*self.lo, *self.hi, *self.c.values()]
+        for con in v.constraints:
+            numbers.append(con.rhs)
+            numbers.extend(con.coefs.values())
+        self.bits = max(x.denominator.bit_length() - 1 for x in numbers)
+        if any(x.denominator & (x.denominator - 1) for x in numbers):
+            raise ValueError("proof: the model has a number that is not a float's value")
+
+        def scaled(x: Fraction) -> int:
+            return x.numerator << (self.bits - (x.denominator.bit_length() - 1))
+
+        self.lo_int, self.hi_int = [scaled(x) for x in self.lo], [scaled(x) for x in self.hi]
+        self.c_int = {j: scaled(a) for j, a in self.c.items()}
+        self.side_int = [scaled(con.rhs) for con in v.constraints]
+        self.coefs_int = []
         for g, l_, e in self.index.sides:
-            self.coefs.append(list(v.constraints[next(i for i in (g, l_, e) if i is not None)].coefs.items()))
+            con = v.constraints[next(i for i in (g, l_, e) if i is not None)]
+            self.coefs_int.append([(j, scaled(a)) for j, a in con.coefs.items()])
         self.fixed: dict = {}
         self.nodes = 0
         self.arrival = [r.index for row in milp.reached for r in row if hasattr(r, "index")]
@@ -126,28 +144,33 @@ class _Tree:
                 self.lp.chgBound(j, float(x), float(x))
         self.fixed = dict(fixed)
 
-    def bound(self, y, c: dict, fixed: dict):
-        """L(y) in rationals, with the CON multipliers and reduced costs that prove it."""
-        rows, r, total = [], dict(c), Fraction(0)
-        scale = 2**_DUAL_BITS
+    def bound(self, y, objective: bool, fixed: dict):
+        """L(y) in rationals, with the CON multipliers and reduced costs that prove it
+        (as integers: multipliers over 2^B, reduced costs over 2^(S+B); `_Node`)."""
+        B, S = _DUAL_BITS, self.bits
+        rows, r, total = [], dict(self.c_int) if objective else {}, 0
+        if objective:
+            r = {j: a << B for j, a in r.items()}
         for i, yi in enumerate(y):
-            q = round(yi * scale)
+            q = round(yi * 2**B)
             if q == 0:
                 continue
-            yi = Fraction(q, scale)
             g, l_, e = self.index.sides[i]
-            k = e if e is not None else (g if yi > 0 else l_)
+            k = e if e is not None else (g if q > 0 else l_)
             if k is None:
                 continue  # a multiplier of the wrong sign for a one-sided row: drop it (any y is valid)
-            rows.append((k, yi))
-            total += yi * self.vipr.constraints[k].rhs
-            for j, a in self.coefs[i]:
-                r[j] = r.get(j, 0) - yi * a
+            rows.append((k, q))
+            total += q * self.side_int[k]
+            for j, a in self.coefs_int[i]:
+                r[j] = r.get(j, 0) - q * a
+        total <<= S
         reduced = {j: x for j, x in r.items() if x != 0}
         for j, x in reduced.items():
-            lo, hi = (fixed[j], fixed[j]) if j in fixed else (self.lo[j], self.hi[j])
-            total += x * (lo if x > 0 else hi)
-        return total, rows, reduced
+            if j in fixed:
+                total += x * (fixed[j] << S)
+            else:
+                total += x * (self.lo_int[j] if x > 0 else self.hi_int[j])
+        return Fraction(total, 1 << (2 * S + B)), rows, reduced
 
     def solve(self, fixed: dict):
         self._fix(fixed)
@@ -199,23 +222,25 @@ class _Tree:
     def node(self, fixed: dict) -> _Node:
         self.nodes += 1
         status, x, y = self.solve(fixed)
-        if status == "infeasible":
-            for ray in (y, [-a for a in y]):
-                total, rows, reduced = self.bound(ray, {}, fixed)
-                if total > 0:
-                    return _Node("infeasible", None, rows, reduced)
-        elif status == "optimal":
-            total, rows, reduced = self.bound(y, self.c, fixed)
+        pick = None
+        if status == "optimal":
+            total, rows, reduced = self.bound(y, True, fixed)
             leaf = _Node("bound", total, rows, reduced)
             if total >= self.cutoff() or self.out_of_budget():
                 return leaf
             pick = self.branch_var(x, fixed)
             if pick is None:
-                self.upper = min(self.upper, total)  # an integral LP point: a plan of that cost
+                self.upper = min(self.upper, total)  # an integral LP point: a plan of about that cost
                 return leaf
-        pick = pick if status == "optimal" else next(((j, 0) for j in self.binaries if j not in fixed), None)
-        if pick is None:
-            raise RuntimeError("proof: an LP with every binary fixed is neither solved nor proven infeasible")
+        elif status == "infeasible":
+            for ray in (y, [-a for a in y]):
+                total, rows, reduced = self.bound(ray, False, fixed)
+                if total > 0:
+                    return _Node("infeasible", None, rows, reduced)
+        if pick is None:  # no LP answer that proves anything here: split on any free binary
+            pick = next(((j, 0) for j in self.binaries if j not in fixed), None)
+            if pick is None:
+                raise RuntimeError("proof: an LP with every binary fixed is neither solved nor proven infeasible")
         j, first = pick
         kids = {v: self.node({**fixed, j: v}) for v in (first, 1 - first)}
         return _Node("branch", None, var=j, children=(kids[0], kids[1]))
@@ -239,8 +264,9 @@ class _Tree:
             node, path, asms, state = stack.pop()
             key = id(node)
             if node.kind != "branch":
-                data = list(node.rows)
-                for j, rj in node.reduced.items():
+                data = [(k, Fraction(q, 1 << _DUAL_BITS)) for k, q in node.rows]
+                for j, x in node.reduced.items():
+                    rj = Fraction(x, 1 << (self.bits + _DUAL_BITS))
                     if j in path and (path[j][1] == 1) == (rj > 0):
                         data.append((path[j][0], rj))  # the branching bound itself
                     else:
@@ -277,11 +303,12 @@ def prove(problem: Problem, plan: Plan, directory, limits: ProofLimits | None = 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     C = len(problem.vehicles)
-    groups = [[c] for c in range(C)] if limits.decompose and C > 1 else [list(range(C))]
+    split = limits.decompose and C > 1 and problem.formation is None  # a formation would be dropped: too weak
+    groups = [[c] for c in range(C)] if split else [list(range(C))]
     parts, nodes, lower = [], 0, Fraction(0)
     for k, vehicles in enumerate(groups):
         sub = restrict(problem, vehicles)
-        upper = check(sub, restrict_plan(plan, vehicles)).cost
+        upper = feas.cost if len(groups) == 1 else check(sub, restrict_plan(plan, vehicles)).cost
         left = limits.time_limit - (time.perf_counter() - t0)
         tree = _Tree(model(sub), upper, limits, time.perf_counter() + left / (len(groups) - k))
         ts = time.perf_counter()
