@@ -26,6 +26,9 @@ commands:
                      re-check a proof in exact rational arithmetic, no solver:
                      VALID and the proven bounds (exit 0), or the first reason it
                      is not (exit 1); 3 bad input
+  grid plan|certify MAP.map [SCEN.scen] [--start R,C --goal R,C] [--json]
+                     optimal octile paths on a Moving AI map for every scenario
+                     line: length, the .scen optimum, the exact certificate, time
 """
 
 
@@ -135,6 +138,65 @@ def check_proof(args: list[str]) -> None:
     raise SystemExit(0 if result.valid else 1)
 
 
+def grid(args: list[str]) -> None:
+    """`uavjax grid plan|certify MAP [SCEN]`: exit 0, 1 when a certificate fails, 3 bad input."""
+    parser = _Parser(prog="uavjax grid", description="Optimal paths on a Moving AI grid map, certified exactly.")
+    parser.add_argument("action", choices=("plan", "certify"))
+    parser.add_argument("map", help="a Moving AI .map file")
+    parser.add_argument("scen", nargs="?", help="a Moving AI .scen file (else --start and --goal)")
+    parser.add_argument("--start", help="row,col")
+    parser.add_argument("--goal", help="row,col")
+    parser.add_argument("--moves", choices=("octile", "king"), default="octile")
+    parser.add_argument("--json", action="store_true", help="print a JSON list, one record per line")
+    a = parser.parse_args(args)
+    import json
+
+    from verify.grid import GridProblem
+
+    from .grid import MapError, plan, read_map, read_scen
+
+    def cell(text, name):
+        try:
+            r, c = (int(x) for x in text.split(","))
+            return r, c
+        except (AttributeError, ValueError):
+            parser.error(f"--{name}: expected row,col, got {text!r}")
+
+    try:
+        free = read_map(a.map)
+        if a.scen:
+            lines = [(ln.start, ln.goal, ln.optimal) for ln in read_scen(a.scen)]
+        elif a.start and a.goal:
+            lines = [(cell(a.start, "start"), cell(a.goal, "goal"), None)]
+        else:
+            parser.error("give a .scen file, or --start and --goal")
+        problems = [GridProblem(free, s, g, a.moves) for s, g, _ in lines]
+    except (MapError, ValueError, OSError) as e:
+        print(f"uavjax grid: {e}", file=sys.stderr)
+        raise SystemExit(3)
+    records, failed = [], 0
+    if not a.json:
+        print(f"{'line':>5} {'start':>11} {'goal':>11} {'length':>12} {'scen optimum':>13} {'certificate':>12} {'ms':>8}")
+    for n, (problem, (s, g, optimum)) in enumerate(zip(problems, lines)):
+        out = plan(problem, certify=a.action == "certify")
+        cert = out.certificate
+        verdict = "-" if cert is None else "optimal" if cert.optimal else "FAILED"
+        failed += cert is not None and not cert.optimal
+        record = {"line": n, "start": list(s), "goal": list(g), "length": out.length if out.path is not None else None,
+                  "scen_optimal": optimum, "certificate": verdict if cert is not None else None,
+                  "reason": cert.reason if cert is not None and not cert.optimal else None,
+                  "plan_ms": round(1e3 * out.plan_s, 3), "certify_ms": round(1e3 * out.certify_s, 3)}
+        records.append(record)
+        if not a.json:
+            length = f"{out.length:.6f}" if out.path is not None else "unreachable"
+            scen = "" if optimum is None else f"{optimum:.6f}"
+            print(f"{n:>5} {str(s):>11} {str(g):>11} {length:>12} {scen:>13} {verdict:>12} "
+                  f"{1e3 * (out.plan_s + out.certify_s):>8.1f}")
+    if a.json:
+        print(json.dumps(records, indent=1))
+    raise SystemExit(1 if failed else 0)
+
+
 def conf_dir() -> str:
     """The configuration folder: the installed package `uavjax.conf`, or conf/ beside the
     source tree when run from a checkout without installing."""
@@ -210,6 +272,8 @@ def main(argv: list[str] | None = None) -> None:
         certify(args)
     elif command == "check-proof":
         check_proof(args)
+    elif command == "grid":
+        grid(args)
     else:
         print(f"uavjax: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
         raise SystemExit(2)
