@@ -3,6 +3,7 @@
 import jax
 
 from uavjax.bench import eval as eval_bench
+from uavjax.bench import grid as grid_bench
 from uavjax.bench import proofs as proofs_bench
 from uavjax.bench import tracking as tracking_bench
 from uavjax.bench import verify as verify_bench
@@ -41,3 +42,10 @@ def test_proofs_bench_checks_its_proofs_and_reports_a_ratio(capsys, tmp_path):
     line = last_line(capsys)
     assert line.startswith("ratio=")
     assert dict(kv.split("=") for kv in line.split())["valid"] == "1/1"
+
+
+def test_grid_bench_agrees_with_scipy_certifies_and_reports_a_ratio(capsys):
+    grid_bench.main(["--grids", "16", "--rows", "60", "--cols", "90", "--methods", "dp"])
+    fields = dict(kv.split("=") for kv in last_line(capsys).split())
+    assert fields["dbvf_equal"] == "True" and fields["certificate_8M"] == "optimal"
+    assert fields["online_uncertified"] == "0" and "ratio" in fields

@@ -71,6 +71,9 @@ def test_inflate_is_the_eight_neighbour_dilation():
         np.testing.assert_array_equal(risk.inflate(jnp.asarray(obstacle), margin), want)
 
 
+weights = jax.jit(risk.cell_weights, static_argnums=0)
+
+
 @pytest.mark.parametrize("distribution", ["uniform", "gaussian"])
 def test_every_weight_is_a_probability_before_kappa_and_beta(distribution):
     cfg = risk.RiskConfig(distribution=distribution)
@@ -82,12 +85,12 @@ def test_every_weight_is_a_probability_before_kappa_and_beta(distribution):
         h = jnp.stack([risk.next_cell_gaussian(shape, (9.5, 12.5), (1.0, 2.0)),
                        risk.next_cell_gaussian(shape, (3.0, 9.0), (0.5, 0.5))])
     assert np.allclose(h.sum(axis=(1, 2)), 1)
-    w = risk.cell_weights(cfg, distance, (8, 10), h)
+    w = weights(cfg, distance, jnp.array([8, 10]), h)
     per = [w.w1, w.w2 / cfg.kappa, w.w3 / cfg.beta]
     for x in per:
         assert np.all(x >= 0)
     for k in range(2):  # per intruder, each term is a probability
-        one = risk.cell_weights(cfg, distance, (8, 10), h[k : k + 1])
+        one = weights(cfg, distance, jnp.array([8, 10]), h[k : k + 1])
         for x in (one.w1, one.w2 / cfg.kappa, one.w3 / cfg.beta):
             assert np.all((x >= 0) & (x <= 1 + 1e-6))
         assert 0 <= float(one.sigma) <= cfg.p_accurate + 1e-6

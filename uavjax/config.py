@@ -20,6 +20,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from .adsb import AdsbConfig
+from .bayes_grid import StudyConfig
 from .evaluate import SafetyConfig
 from .planners import PlannerConfig
 from .scenario import ScenarioConfig
@@ -108,6 +109,7 @@ class EvalSchema:
     tracking: Any = MISSING
     safety: Any = MISSING
     verify: VerifySchema = field(default_factory=VerifySchema)
+    grid: Any = field(default_factory=lambda: schema(StudyConfig)())  # planner=bayes_grid (+experiment=ch4)
 
 
 GROUPS = {

@@ -59,6 +59,10 @@ def build_setup(cfg):
             if cfg[name] < 1:
                 raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
         verify_limits(cfg.verify)
+        if setup.planner.name == "bayes_grid":
+            from .bayes_grid import StudyConfig
+
+            to_static(StudyConfig, cfg.grid)
         if scenario.family == "replay":
             from .scenario import recorded_grid
 
@@ -111,6 +115,10 @@ def run(cfg) -> dict:
     setup = build_setup(cfg)
     limits = verify_limits(cfg.verify)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    if setup.planner.name == "bayes_grid":  # the chapter-4 grid study, not the encounter batch
+        from .bayes_grid import StudyConfig, run_study
+
+        return run_study(to_static(StudyConfig, cfg.grid), out_dir, cfg.seed, cfg.progress, cfg.plot)
     return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
                         cfg.plot_scenarios, cfg.resume, cfg.verify.sample, limits)
 

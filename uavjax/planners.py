@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from .dynamics import VehicleLimits, discretize, safe_norm
 from .scenario import Scenario, ScenarioConfig
 
-NAMES = ("straight", "relax")
+NAMES = ("straight", "relax", "bayes_grid")  # bayes_grid: the grid study of chapter 4 (uavjax.bayes_grid)
 
 
 @dataclass(frozen=True)

@@ -102,3 +102,38 @@ def certified_figure(path: Path, records: list[dict]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def grid_figure(path: Path, scenario, flight) -> None:
+    """One online grid flight at four instants (like the thesis's Figs 4-5 to 4-7): the
+    weight map W (log colour), known obstacles, pop-ups (dashed until revealed), the true
+    intruders, the path flown so far and the UAV."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    frames = flight.snapshots
+    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames), 5.6), squeeze=False)
+    for ax, fr in zip(axes[0], frames):
+        w = np.where(np.isfinite(fr["weights"]), fr["weights"], np.nan)
+        im = ax.imshow(np.log1p(w), origin="lower", cmap="viridis")
+        known = np.ma.masked_where(~fr["known"], fr["known"])
+        ax.imshow(known, origin="lower", cmap="gray_r", vmin=0, vmax=1.5, alpha=0.9)
+        for r0, c0, r1, c1 in scenario.popups:
+            ax.add_patch(Rectangle((c0 - 0.5, r0 - 0.5), c1 - c0 + 1, r1 - r0 + 1, fill=False, ls="--", ec="C3"))
+        p = fr["path"]
+        ax.plot(p[:, 1], p[:, 0], "-", color="w", lw=1.5)
+        ax.plot(fr["uav"][1], fr["uav"][0], "o", color="C1", ms=6)
+        for x in fr["intruders"]:
+            ax.plot(x[1], x[0], "^", color="C3", ms=7)
+        ax.plot(scenario.goal[1], scenario.goal[0], "*", color="w", ms=10)
+        ax.set_title(f"{scenario.name}: step {fr['step']}")
+        ax.set_xlim(-0.5, scenario.shape[1] - 0.5)  # intruders off the map must not move the frame
+        ax.set_ylim(-0.5, scenario.shape[0] - 0.5)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6, label="log(1 + W)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

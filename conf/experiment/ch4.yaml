@@ -1,0 +1,11 @@
+# @package _global_
+# Thesis chapter 4: the Bayesian online grid planner on the easy / medium / hard
+# scenarios and randomised variants, the window solved by the MILP, value iteration and
+# Floyd-Warshall side by side: `uavjax eval +experiment=ch4`.
+defaults:
+  - override /planner: bayes_grid
+
+grid:
+  scenarios: [easy, medium, hard]
+  variants: 3
+  methods: [milp, dp, floyd]
