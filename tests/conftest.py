@@ -1,7 +1,14 @@
+import os
+import tempfile
+
 import jax
 
 # References (filterpy, scipy, hand calculations) are float64; so are the exactness tests.
 jax.config.update("jax_enable_x64", True)
+# One compilation cache for the session: the `uavjax eval` subprocesses that run the same
+# configuration twice (resume, ctrl-c) load the second compile instead of redoing it.
+_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="uavjax-tests-jax-cache-"))
+jax.config.update("jax_compilation_cache_dir", _CACHE)
 
 import pytest
 

@@ -11,8 +11,6 @@ import numpy as np
 import pytest
 
 from uavjax import bayes_grid
-from verify.grid import GridProblem, certify_path, potentials_from_tree
-
 
 @pytest.mark.parametrize("name", ["easy", "medium", "hard"])
 def test_online_flights_reach_the_goal_with_certified_window_plans(name):

@@ -49,7 +49,7 @@ def test_the_grid_milp_optimum_equals_the_certified_cost(moves):
 def _successor(p):
     from scipy.sparse.csgraph import dijkstra
 
-    rows, cols = p.free.shape
+    cols = p.free.shape[1]
     _, pred = dijkstra(grid.graph_to_goal(p), indices=p.goal[0] * cols + p.goal[1], return_predecessors=True)
     return np.where(pred < 0, -1, pred)
 

@@ -320,7 +320,7 @@ def test_time_limit_is_undecided_with_both_bounds():
     p = crossing(0)
     sol = verify.solve(verify.build(p), verify.Limits(gap=0.0))
     plan, _ = verify.repair(p, sol.plan)
-    cert = verify.certify(p, plan, verify.Limits(time_limit=1.5, gap=0.0, decompose=False))
+    cert = verify.certify(p, plan, verify.Limits(time_limit=4.0, gap=0.0, decompose=False))  # coupled: ~20 s to solve
     assert cert.verdict == "undecided" and cert.exit_code == 2
     assert cert.bound is not None and cert.bound <= float(cert.cost)
     assert cert.solution.objective is not None

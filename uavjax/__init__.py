@@ -10,11 +10,15 @@ import importlib
 # only `verify`, do not pay JAX's start-up.
 _EXPORTS = {
     "adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports"),
+    "bayes_grid": ("GridScenario", "OnlineConfig", "StudyConfig", "chapter4", "fly", "run_study"),
     "convert": ("intruder_boxes", "to_plan", "to_problem"),
     "dynamics": ("VehicleLimits", "discretize", "rollout"),
     "evaluate": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
+    "grid": ("GridPlan", "MapError", "read_map", "read_scen", "write_map", "write_scen"),
     "pipeline": ("Outcome", "PLANNERS", "Setup", "eval_chunk", "run_batch", "run_one"),
     "planners": ("PlannerConfig", "Trajectory", "straight"),
+    "risk": ("CellWeights", "RiskConfig", "cell_weights", "dbvf", "inflate", "next_cell_gaussian", "next_cell_uniform",
+             "refine"),
     "scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
     "tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
 }

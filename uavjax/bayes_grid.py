@@ -188,7 +188,7 @@ def _path_from_values(free, weights, v, start, goal):
 
 def solve_window(free: np.ndarray, weights: np.ndarray, start: tuple, goal: tuple, method: str) -> np.ndarray:
     """(K, 2) an optimal path start -> goal on the window (arc cost W_j + 1) by `method`."""
-    rows, cols = free.shape
+    cols = free.shape[1]
     if method == "milp":
         _, path = solve_milp(GridProblem(free, start, goal, "king", np.where(free, weights, 0.0)))
         return path
@@ -212,7 +212,7 @@ def solve_window(free: np.ndarray, weights: np.ndarray, start: tuple, goal: tupl
 def certify_window(free, weights, path, goal) -> bool:
     """The window plan is optimal: exact potentials from a Dijkstra tree toward the goal."""
     problem = GridProblem(free, tuple(path[0]), goal, "king", np.where(free, weights, 0.0))
-    rows, cols = free.shape
+    cols = free.shape[1]
     reverse = _window_graph(free, weights).T.tocsr()  # j -> i with the cost of i -> j
     _, pred = dijkstra(reverse, indices=goal[0] * cols + goal[1], return_predecessors=True)
     a, b, reached = potentials_from_tree(problem, np.where(pred < 0, -1, pred))

@@ -114,16 +114,16 @@ def graph_to_goal(problem: GridProblem) -> csr_matrix:
     n = rows * cols
     idx = np.arange(n, dtype=np.int32).reshape(rows, cols)
     nb = np.full((rows, cols, len(STEPS)), -1, np.int32)
-    cost = np.zeros((rows, cols, len(STEPS)))
+    lengths = np.array([SQRT2 if (problem.moves == "octile" and dr and dc) else 1.0 for dr, dc in STEPS])
     for k, step in enumerate(STEPS):
         # cell j = (r, c) is entered from i = (r - dr, c - dc) by the move `step`
         ok = allowed(free, (-step[0], -step[1]), problem.moves)  # j -> i is allowed iff i -> j is
-        src = np.roll(idx, step, axis=(0, 1))
-        nb[..., k] = np.where(ok, src, -1)
-        length = SQRT2 if (problem.moves == "octile" and step[0] and step[1]) else 1.0
-        cost[..., k] = length if problem.weights is None else problem.weights + length
+        nb[..., k] = np.where(ok, np.roll(idx, step, axis=(0, 1)), -1)
     mask = nb >= 0
     indptr = np.concatenate([[0], np.cumsum(mask.reshape(n, -1).sum(axis=1))])
+    cost = np.broadcast_to(lengths, nb.shape)  # a view: no (rows, cols, 8) array of lengths
+    if problem.weights is not None:
+        cost = cost + problem.weights[..., None]
     return csr_matrix((cost[mask], nb[mask], indptr), shape=(n, n))
 
 
@@ -142,7 +142,7 @@ class GridPlan:
 def plan(problem: GridProblem, certify: bool = True) -> GridPlan:
     """The optimal path by Dijkstra from the goal (float64), and its exact certificate."""
     t0 = time.perf_counter()
-    rows, cols = problem.free.shape
+    cols = problem.free.shape[1]
     goal = problem.goal[0] * cols + problem.goal[1]
     dist, pred = dijkstra(graph_to_goal(problem), indices=goal, return_predecessors=True)
     start = problem.start[0] * cols + problem.start[1]

@@ -123,7 +123,7 @@ def potentials_from_tree(problem: GridProblem, successor: np.ndarray,
     reach = np.where(succ >= 0, succ, cells).astype(np.int32)  # the goal, unreached cells: themselves, cost 0
     packed = problem.weights is None  # a and b (both < 2^31) as one int64: one gather per round, not two
     ab = (a << 32) | b if packed else None
-    for _ in range(int(math.ceil(math.log2(n + 1))) + 1):
+    for _ in range(math.ceil(math.log2(n + 1)) + 1):
         nxt = reach[reach]
         if packed:
             ab = ab + ab[reach]  # the cost to reach[i], doubled up to reach[reach[i]]

@@ -42,7 +42,7 @@ class Var:
     def __neg__(self): return -self.expr()
     def __le__(self, o): return self.expr() <= o
     def __ge__(self, o): return self.expr() >= o
-    def __eq__(self, o): return self.expr() == o  # noqa: PLR0124 (a row, as in pyscipopt)
+    def __eq__(self, o): return self.expr() == o  # a row, as in pyscipopt
 
 
 class Expr:
@@ -126,7 +126,7 @@ class Model:
     rows: list = field(default_factory=list)
     objective: Expr = field(default_factory=Expr)
 
-    def addVar(self, name: str, vtype: str = "C", lb: float | None = 0.0, ub: float | None = None) -> Var:  # noqa: N802
+    def addVar(self, name: str, vtype: str = "C", lb: float | None = 0.0, ub: float | None = None) -> Var:
         integer = vtype in ("B", "I")
         if vtype == "B" and ub is None:
             ub = 1.0
@@ -135,19 +135,19 @@ class Model:
         self.vars.append(v)
         return v
 
-    def addCons(self, row: Row, name: str = "") -> Row:  # noqa: N802
+    def addCons(self, row: Row, name: str = "") -> Row:
         if not isinstance(row, Row):
             raise TypeError(f"linear.Model.addCons({name}): expected a comparison of linear expressions")
         row.name = name
         self.rows.append(row)
         return row
 
-    def setObjective(self, expr, sense: str = "minimize"):  # noqa: N802
+    def setObjective(self, expr, sense: str = "minimize"):
         if sense != "minimize":
             raise ValueError("linear.Model.setObjective: only minimisation")
         self.objective = Expr.of(expr)
 
-    def getVars(self) -> list:  # noqa: N802
+    def getVars(self) -> list:
         return list(self.vars)
 
 

@@ -194,7 +194,7 @@ class _Tree:
         arrival = [j for j in self.arrival if frac(j) > _INTEGRAL]
         if arrival:
             j = max(arrival, key=frac)
-            return j, int(round(x[j]))
+            return j, round(x[j])
         best, depth = None, _INTEGRAL
         for (c, _, t), faces in self.disjunctions:
             pos = self.milp.position[c][t]
@@ -209,7 +209,7 @@ class _Tree:
         rest = [j for j in self.binaries if frac(j) > _INTEGRAL]
         if rest:
             j = max(rest, key=frac)
-            return j, int(round(x[j]))
+            return j, round(x[j])
         return None
 
     def cutoff(self) -> Fraction:
@@ -320,7 +320,8 @@ def prove(problem: Problem, plan: Plan, directory, limits: ProofLimits | None = 
         name = f"part-{k}.vipr"
         text = io.StringIO()
         write(vipr, text, comment=f"uavjax proof: vehicles {vehicles} of the problem, {tree.nodes} nodes")
-        write_atomic(directory / name, lambda f, s=text.getvalue(): f.write(s.encode()))
+        body = text.getvalue().encode()
+        write_atomic(directory / name, lambda f, body=body: f.write(body))
         parts.append({"file": name, "vehicles": vehicles, "lower_bound": fmt(bound) if bound is not None else "inf",
                       "lower_bound_float": float(bound) if bound is not None else math.inf, "nodes": tree.nodes,
                       "seconds": round(time.perf_counter() - ts, 3)})

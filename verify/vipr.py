@@ -294,7 +294,7 @@ def _branch_pair(a: Constraint, b: Constraint, integer: set) -> bool:
 
 def check(v: Vipr) -> None:
     """Verify the certificate; raises ViprError with the first reason it does not hold."""
-    n, m = len(v.variables), len(v.constraints)
+    m = len(v.constraints)
     integer = set(v.integers)
     obj_c = Constraint("OBJ", "G", Fraction(0), v.objective)
     for name, values in v.solutions:
