@@ -143,7 +143,8 @@ def _by_bands(succ, a, b, distance, on_tree, goal):
     bands do not order the tree (then the caller doubles pointers)."""
     ok = on_tree & np.isfinite(distance)
     band = np.where(ok, np.floor(distance), -1).astype(np.int64)
-    order = np.argsort(band, kind="stable")
+    small = np.int16 if band.max() < 2**15 else np.int32  # 16-bit keys: numpy's stable sort is a radix sort
+    order = np.argsort(band.astype(small), kind="stable")
     counts = np.bincount(band[ok])
     start = int(np.sum(~ok))
     step_a, step_b = a.copy(), b.copy()
@@ -250,8 +251,9 @@ def certify_path(problem: GridProblem, path, potential_a, potential_b, reached) 
         weights = np.array([_exact(x) for x in problem.weights.ravel()], dtype=object).reshape(rows, cols)
     fast = weights is None and pa.dtype.kind in "iu" and (
         max(np.abs(pa[reached]).max(), np.abs(pb[reached]).max()) <= _FLOAT_EXACT // 2)
-    # (fast) reduced costs A + B√2 of integer potentials below 2^19: |A|, |B| <= 2^20, so the
-    # sign of the float value is exact (`_nonnegative`); exact integers decide only the zeros
+    # (fast) reduced costs A + B√2 of integer potentials below 2^19 have |A|, |B| <= 2^20:
+    # each is 0 or at least 3e-7 away from it, and the float value errs by < 1e-9
+    # (`_nonnegative`), so "float value > -1e-7" is exactly "A + B√2 >= 0"
     pf = np.where(reached, pa.astype(np.float64) + pb.astype(np.float64) * SQRT2, 0.0) if fast else None
     arcs = 0
     for step in STEPS:
@@ -270,11 +272,7 @@ def certify_path(problem: GridProblem, path, potential_a, potential_b, reached) 
         both = move & reached[src]
         la, lb = step_length(step, problem.moves)
         if fast:
-            value = (la + lb * SQRT2) + pf[dst] - pf[src]
-            good = (value > 0) | ~both
-            r, c = np.nonzero(~good)
-            zero = (la + pa[dst][r, c] - pa[src][r, c] == 0) & (lb + pb[dst][r, c] - pb[src][r, c] == 0)
-            good[r[zero], c[zero]] = True
+            good = ((la + lb * SQRT2) + pf[dst] - pf[src] > -1e-7) | ~both
         else:
             A = la + pa[dst] - pa[src] + (0 if weights is None else weights[dst])
             B = lb + pb[dst] - pb[src]
