@@ -258,11 +258,14 @@ def fly(scenario: GridScenario, cfg: OnlineConfig, seed: int = 0) -> Flight:
         # the window φ and its lowest-weight cell
         r0, r1 = max(uav[0] - cfg.risk.window, 0), min(uav[0] + cfg.risk.window, shape[0] - 1)
         c0, c1 = max(uav[1] - cfg.risk.window, 0), min(uav[1] + cfg.risk.window, shape[1] - 1)
-        win_free = free[r0 : r1 + 1, c0 : c1 + 1] & np.isfinite(total[r0 : r1 + 1, c0 : c1 + 1])
-        win_w = np.where(win_free, total[r0 : r1 + 1, c0 : c1 + 1], 0.0)
-        local = (goal[0] - r0, goal[1] - c0) if (r0 <= goal[0] <= r1 and c0 <= goal[1] <= c1) else tuple(
-            int(x) for x in np.unravel_index(np.argmin(np.where(win_free, win_w, np.inf)), win_w.shape))
         here = (uav[0] - r0, uav[1] - c0)
+        win_free = free[r0 : r1 + 1, c0 : c1 + 1] & np.isfinite(total[r0 : r1 + 1, c0 : c1 + 1])
+        win_free[here] = True
+        win_free &= np.isfinite(_value_iteration(win_free, np.zeros(win_free.shape), here))  # reachable in φ
+        win_w = np.where(win_free, total[r0 : r1 + 1, c0 : c1 + 1], 0.0)
+        inside = r0 <= goal[0] <= r1 and c0 <= goal[1] <= c1 and win_free[goal[0] - r0, goal[1] - c0]
+        local = (goal[0] - r0, goal[1] - c0) if inside else tuple(
+            int(x) for x in np.unravel_index(np.argmin(np.where(win_free, win_w, np.inf)), win_w.shape))
         fine = sigma > cfg.risk.sigma_min
         refined.append(fine)
         t0 = time.perf_counter()

@@ -147,7 +147,7 @@ def _by_bands(succ, a, b, distance, on_tree, goal):
     order = np.argsort(band.astype(small), kind="stable")
     counts = np.bincount(band[ok])
     start = int(np.sum(~ok))
-    step_a, step_b = a.copy(), b.copy()
+    step_a, step_b, a, b = a, b, a.copy(), b.copy()  # the caller's arrays stay the step costs
     for k in range(len(counts)):
         idx = order[start : start + counts[k]]
         start += counts[k]

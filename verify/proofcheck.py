@@ -97,8 +97,10 @@ def _check(directory: Path, problem: Problem) -> tuple[Fraction, Fraction, int]:
     if manifest.get("formulation") != "TIGHT":
         raise _Invalid(f"{MANIFEST}.formulation: only TIGHT proofs are checked, got {manifest.get('formulation')!r}")
     parts = manifest.get("parts")
-    if not isinstance(parts, list) or not parts:
-        raise _Invalid(f"{MANIFEST}.parts: a nonempty list")
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
+        raise _Invalid(f"{MANIFEST}.parts: a nonempty list of objects")
+    if not all(isinstance(p.get("vehicles"), list) and all(isinstance(c, int) for c in p["vehicles"]) for p in parts):
+        raise _Invalid(f"{MANIFEST}.parts[].vehicles: lists of vehicle indices")
     covered = [c for part in parts for c in (part.get("vehicles") or [])]
     C = len(problem.vehicles)
     if sorted(covered) != list(range(C)):
