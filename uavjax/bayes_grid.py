@@ -285,15 +285,16 @@ def fly(scenario: GridScenario, cfg: OnlineConfig, seed: int = 0) -> Flight:
             if cfg.certify and not certify_window(win_free, win_w, local_path, local):
                 uncertified += 1
             nxt = tuple(local_path[1]) if len(local_path) > 1 else here
-        frames.append(dict(step=step, uav=uav, weights=total, known=known, intruders=[t.copy() for t in truth],
-                           path=np.array(path)))
+        frames.append(dict(step=step, uav=uav, weights=total, risk=np.asarray(w.w1 + w.w2 + w.w3), known=known,
+                           intruders=[t.copy() for t in truth], path=np.array(path)))
         uav = (nxt[0] + r0, nxt[1] + c0)
         path.append(uav)
         incursions += bool(every_obstacle[uav])
         for k in range(len(truth)):
             truth[k] = truth[k] + velocity[k]
             min_sep = min(min_sep, float(np.max(np.abs(np.round(truth[k]) - np.array(uav)))))
-    frames.append(dict(step=len(path) - 1, uav=uav, weights=frames[-1]["weights"] if frames else None, known=known,
+    last = frames[-1] if frames else {"weights": np.zeros(shape), "risk": np.zeros(shape)}
+    frames.append(dict(step=len(path) - 1, uav=uav, weights=last["weights"], risk=last["risk"], known=known,
                        intruders=[t.copy() for t in truth], path=np.array(path)))
     keep = sorted({round(f * (len(frames) - 1)) for f in cfg.snapshots})
     return Flight(scenario.name, cfg.method, np.array(path), uav == goal, plan_s, refined, uncertified,

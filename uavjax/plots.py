@@ -106,8 +106,8 @@ def certified_figure(path: Path, records: list[dict]) -> None:
 
 def grid_figure(path: Path, scenario, flight) -> None:
     """One online grid flight at four instants (like the thesis's Figs 4-5 to 4-7): the
-    weight map W (log colour), known obstacles, pop-ups (dashed until revealed), the true
-    intruders, the path flown so far and the UAV."""
+    weight map W (log colour) with its risk part W1 + W2 + W3 in red, known obstacles,
+    pop-ups (dashed outlines), the true intruders, the path flown so far and the UAV."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,6 +119,8 @@ def grid_figure(path: Path, scenario, flight) -> None:
     for ax, fr in zip(axes[0], frames):
         w = np.where(np.isfinite(fr["weights"]), fr["weights"], np.nan)
         im = ax.imshow(np.log1p(w), origin="lower", cmap="viridis")
+        risk = np.ma.masked_where(fr["risk"] <= 0, fr["risk"])  # W1 + W2 + W3, on top of the DBVF
+        ax.imshow(risk, origin="lower", cmap="Reds", alpha=0.85, vmin=0, vmax=max(float(fr["risk"].max()), 1e-9))
         known = np.ma.masked_where(~fr["known"], fr["known"])
         ax.imshow(known, origin="lower", cmap="gray_r", vmin=0, vmax=1.5, alpha=0.9)
         for r0, c0, r1, c1 in scenario.popups:
