@@ -1,6 +1,8 @@
-"""The chapter-3 mixed-integer program of a `Problem`, in SCIP (thesis 3.1-3.39, MODELS §1-3, §6).
+"""The chapter-3 mixed-integer program of a `Problem` (thesis 3.1-3.39, MODELS §1-3, §6).
 
-`build(problem, formulation)` writes the constraints of `verify.constraints` as a MILP:
+`model(problem, formulation)` writes the constraints of `verify.constraints` as a MILP
+of plain rows (`verify.linear`, no solver: what proofs and their checker read), and
+`build` hands the same rows to SCIP:
 states, controls and |f| slacks as continuous variables, exact dynamics as equalities,
 H-gon rows for speed and force, and binaries for every disjunction — box avoidance
 (one per face), vehicle separation, arrival, waypoint visits and the minimum speed.
