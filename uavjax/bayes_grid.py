@@ -22,12 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from filterpy.kalman import KalmanFilter
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra, floyd_warshall
+from scipy.sparse.csgraph import floyd_warshall
 
 from verify.grid import GridProblem, certify_path, potentials_from_tree, solve_milp
 
-from . import risk
+from . import grid, risk
 
 METHODS = ("dp", "floyd", "milp", "dijkstra")
 KING = tuple((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0))
@@ -142,19 +141,6 @@ def _tracker(start, sigma: float) -> KalmanFilter:
     return kf
 
 
-def _window_graph(free: np.ndarray, weights: np.ndarray) -> csr_matrix:
-    rows, cols = free.shape
-    src, dst, cost = [], [], []
-    for dr, dc in KING:
-        for r, c in np.argwhere(free):
-            a, b = r + dr, c + dc
-            if 0 <= a < rows and 0 <= b < cols and free[a, b]:
-                src.append(r * cols + c)
-                dst.append(a * cols + b)
-                cost.append(weights[a, b] + 1.0)
-    return csr_matrix((cost, (src, dst)), shape=(rows * cols, rows * cols))
-
-
 def _value_iteration(free, weights, goal):
     """Cost to `goal` by Bellman sweeps V_i = min_j (W_j + 1 + V_j) until nothing changes."""
     rows, cols = free.shape
@@ -189,34 +175,24 @@ def _path_from_values(free, weights, v, start, goal):
 def solve_window(free: np.ndarray, weights: np.ndarray, start: tuple, goal: tuple, method: str) -> np.ndarray:
     """(K, 2) an optimal path start -> goal on the window (arc cost W_j + 1) by `method`."""
     cols = free.shape[1]
-    if method == "milp":
-        _, path = solve_milp(GridProblem(free, start, goal, "king", np.where(free, weights, 0.0)))
-        return path
     if method == "dp":
         return _path_from_values(free, weights, _value_iteration(free, weights, goal), start, goal)
-    g = _window_graph(free, weights)
-    s, t = start[0] * cols + start[1], goal[0] * cols + goal[1]
+    problem = GridProblem(free, start, goal, "king", np.where(free, weights, 0.0))
+    if method == "milp":
+        return solve_milp(problem)[1]
     if method == "floyd":
-        _, pred = floyd_warshall(g, return_predecessors=True)
-        pred = pred[s]
+        _, pred = floyd_warshall(grid.graph_to_goal(problem), return_predecessors=True)
+        successor = np.where(pred[goal[0] * cols + goal[1]] < 0, -1, pred[goal[0] * cols + goal[1]])
     else:
-        _, pred = dijkstra(g, indices=s, return_predecessors=True)
-    cells, cell = [t], t
-    while cell != s:
-        cell = int(pred[cell])
-        cells.append(cell)
-    cells = np.array(cells[::-1])
-    return np.stack([cells // cols, cells % cols], axis=1)
+        _, successor = grid.to_goal(problem)
+    return grid.follow(successor, start, goal, cols)
 
 
 def certify_window(free, weights, path, goal) -> bool:
     """The window plan is optimal: exact potentials from a Dijkstra tree toward the goal."""
     problem = GridProblem(free, tuple(path[0]), goal, "king", np.where(free, weights, 0.0))
-    cols = free.shape[1]
-    reverse = _window_graph(free, weights).T.tocsr()  # j -> i with the cost of i -> j
-    _, pred = dijkstra(reverse, indices=goal[0] * cols + goal[1], return_predecessors=True)
-    a, b, reached = potentials_from_tree(problem, np.where(pred < 0, -1, pred))
-    return certify_path(problem, path, a, b, reached).optimal
+    _, successor = grid.to_goal(problem)
+    return certify_path(problem, path, *potentials_from_tree(problem, successor)).optimal
 
 
 def fly(scenario: GridScenario, cfg: OnlineConfig, seed: int = 0) -> Flight:

@@ -139,25 +139,39 @@ class GridPlan:
     certify_s: float
 
 
+def to_goal(problem: GridProblem) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, successor), each (rows*cols,): every cell's cost to the goal and the next
+    cell on its way there (-1 at the goal and where unreachable), by one Dijkstra from the
+    goal on the reversed graph (float64)."""
+    cols = problem.free.shape[1]
+    goal = problem.goal[0] * cols + problem.goal[1]
+    dist, pred = dijkstra(graph_to_goal(problem), indices=goal, return_predecessors=True)
+    return dist, np.where(pred < 0, -1, pred)  # a predecessor in the reversed graph is the next cell forward
+
+
+def follow(successor: np.ndarray, start: tuple, goal: tuple, cols: int) -> np.ndarray:
+    """(K, 2) the cells from `start` along `successor` to `goal`."""
+    cells, cell, end = [start[0] * cols + start[1]], start[0] * cols + start[1], goal[0] * cols + goal[1]
+    while cell != end:
+        cell = int(successor[cell])
+        cells.append(cell)
+    cells = np.array(cells)
+    return np.stack([cells // cols, cells % cols], axis=1)
+
+
 def plan(problem: GridProblem, certify: bool = True) -> GridPlan:
     """The optimal path by Dijkstra from the goal (float64), and its exact certificate."""
     t0 = time.perf_counter()
     cols = problem.free.shape[1]
-    goal = problem.goal[0] * cols + problem.goal[1]
-    dist, pred = dijkstra(graph_to_goal(problem), indices=goal, return_predecessors=True)
+    dist, successor = to_goal(problem)
     start = problem.start[0] * cols + problem.start[1]
     if not np.isfinite(dist[start]):
         return GridPlan(None, float("inf"), None, time.perf_counter() - t0, 0.0)
-    cells, cell = [start], start
-    while cell != goal:
-        cell = int(pred[cell])  # the predecessor in the reversed graph is the next cell forward
-        cells.append(cell)
-    path = np.stack([np.array(cells) // cols, np.array(cells) % cols], axis=1)
+    path = follow(successor, problem.start, problem.goal, cols)
     plan_s = time.perf_counter() - t0
     if not certify:
         return GridPlan(path, float(dist[start]), None, plan_s, 0.0)
     t1 = time.perf_counter()
-    successor = np.where(pred < 0, -1, pred)
     a, b, reached = potentials_from_tree(problem, successor, dist)
     cert = certify_path(problem, path, a, b, reached)
     return GridPlan(path, float(dist[start]), cert, plan_s, time.perf_counter() - t1)

@@ -33,9 +33,9 @@ from pyscipopt import LP
 from .exact import check
 from .milp import model
 from .problem import Plan, Problem, plan_to_dict, restrict, restrict_plan, write_atomic, write_json_atomic
+from .proofcheck import MANIFEST
 from .vipr import Constraint, Derived, fmt, from_linear, write
 
-MANIFEST = "proof.json"
 SCHEMA_VERSION = 1
 _DUAL_BITS = 40  # duals are rounded to multiples of 2^-40: any y gives a valid bound, short ones a short file
 _INTEGRAL = 1e-6
