@@ -24,6 +24,8 @@ bench: $(STAMP)
 	$(BIN)/python -m uavjax.bench.verify
 	$(BIN)/python -m uavjax.bench.warmstart
 	$(BIN)/python -m uavjax.bench.proofs
+	$(BIN)/python -m uavjax.bench.grid
+	$(BIN)/python -m uavjax.bench.horizon
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

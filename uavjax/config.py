@@ -20,7 +20,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from .adsb import AdsbConfig
-from .bayes_grid import StudyConfig
+from . import bayes_grid, chapter3
 from .evaluate import SafetyConfig
 from .planners import PlannerConfig
 from .scenario import ScenarioConfig
@@ -109,7 +109,8 @@ class EvalSchema:
     tracking: Any = MISSING
     safety: Any = MISSING
     verify: VerifySchema = field(default_factory=VerifySchema)
-    grid: Any = field(default_factory=lambda: schema(StudyConfig)())  # planner=bayes_grid (+experiment=ch4)
+    grid: Any = field(default_factory=lambda: schema(bayes_grid.StudyConfig)())  # planner=bayes_grid (+experiment=ch4)
+    horizon: Any = field(default_factory=lambda: schema(chapter3.StudyConfig)())  # planner=horizon (+experiment=ch3_formations)
 
 
 GROUPS = {

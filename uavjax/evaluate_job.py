@@ -63,6 +63,10 @@ def build_setup(cfg):
             from .bayes_grid import StudyConfig
 
             to_static(StudyConfig, cfg.grid)
+        if setup.planner.name == "horizon":
+            from .chapter3 import StudyConfig
+
+            to_static(StudyConfig, cfg.horizon)
         if scenario.family == "replay":
             from .scenario import recorded_grid
 
@@ -119,6 +123,10 @@ def run(cfg) -> dict:
         from .bayes_grid import StudyConfig, run_study
 
         return run_study(to_static(StudyConfig, cfg.grid), out_dir, cfg.seed, cfg.progress, cfg.plot)
+    if setup.planner.name == "horizon":  # the chapter-3 closed-loop formation study
+        from .chapter3 import StudyConfig, run_study
+
+        return run_study(to_static(StudyConfig, cfg.horizon), out_dir, cfg.seed, cfg.progress, cfg.plot)
     return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
                         cfg.plot_scenarios, cfg.resume, cfg.verify.sample, limits)
 

@@ -15,7 +15,9 @@ import jax.numpy as jnp
 from .dynamics import VehicleLimits, discretize, safe_norm
 from .scenario import Scenario, ScenarioConfig
 
-NAMES = ("straight", "relax", "bayes_grid")  # bayes_grid: the grid study of chapter 4 (uavjax.bayes_grid)
+# bayes_grid: the grid study of chapter 4 (uavjax.bayes_grid); horizon: the receding-horizon
+# formation study of chapter 3 (uavjax.chapter3)
+NAMES = ("straight", "relax", "bayes_grid", "horizon")
 
 
 @dataclass(frozen=True)

@@ -139,3 +139,64 @@ def grid_figure(path: Path, scenario, flight) -> None:
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.6, label="log(1 + W)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def horizon_figures(out_dir: Path, study, flights: dict) -> None:
+    """The chapter-3 figures: per mission, the smoothed paths of Method 2 (a) and Method 1
+    (b) with the fixed boxes and the TRUE intruder paths, positions marked every 10 s (like
+    Figs 3-4, 3-5, 3-7, 3-8, 3-10, 3-11); per formation, the planning time per step of both
+    methods (like Figs 3-6, 3-9, 3-12)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from .chapter3 import PER_STEP, flown
+
+    titles = {"dynamic": "(a) Method 2: fast-dynamic finite horizon", "fixed": "(b) Method 1: fixed horizon"}
+    for f in study.formations:
+        for k in study.scenarios:
+            name = f"{f}-s{k}"
+            runs = [(m, flights[name, m]) for m in study.methods if (name, m) in flights]
+            fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4.6), squeeze=False)
+            for ax, (m, (mission, flight)) in zip(axes[0], runs):
+                p = mission.problem
+                for b in p.static_boxes:
+                    ax.add_patch(Rectangle(b.lo[:2], *(b.hi[:2] - b.lo[:2]), color="0.6", alpha=0.7))
+                for track in mission.intruders:
+                    ax.plot(track[:, 0], track[:, 1], "--", color="tab:red", lw=1)
+                    ax.plot(track[::10, 0], track[::10, 1], "^", color="tab:red", ms=4)
+                path, _ = flown(mission, flight)
+                for c, v in enumerate(p.vehicles):
+                    ax.plot(path[c, :, 0], path[c, :, 1], color=f"C{c}", lw=1.4)
+                    ax.plot(path[c, :: 10 * PER_STEP, 0], path[c, :: 10 * PER_STEP, 1], "o", color=f"C{c}", ms=3)
+                    ax.plot(*v.goal[:2], "x", color=f"C{c}")
+                active = [t for t, h in enumerate(flight.horizon) if h]
+                if active:
+                    lead = flight.states[0, active, :2]
+                    ax.plot(lead[:, 0], lead[:, 1], "s", mfc="none", color="k", ms=6, label="finite horizon formed")
+                    ax.legend(fontsize=7, loc="lower right")
+                ax.set_xlim(p.position_min[0], p.position_max[0])
+                ax.set_ylim(p.position_min[1], p.position_max[1])
+                ax.set_aspect("equal")
+                ax.set_title(f"{name}: {titles[m]}", fontsize=9)
+                ax.set_xlabel("east (m)")
+                ax.set_ylabel("north (m)")
+            fig.tight_layout()
+            fig.savefig(Path(out_dir) / f"ch3-{name}.png", dpi=110)
+            plt.close(fig)
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        for k in study.scenarios:
+            for m in study.methods:
+                if (f"{f}-s{k}", m) in flights:
+                    flight = flights[f"{f}-s{k}", m][1]
+                    ax.plot(np.arange(len(flight.plan_s)), flight.plan_s, "-o" if m == "dynamic" else "-", ms=3,
+                            label=f"{'Method 2' if m == 'dynamic' else 'Method 1'}, scenario {k}")
+        ax.set_xlabel("step")
+        ax.set_ylabel("planning time (s)")
+        ax.set_title(f"{f} formation: planning time per step")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(Path(out_dir) / f"ch3-time-{f}.png", dpi=110)
+        plt.close(fig)

@@ -242,11 +242,12 @@ def _vehicle_from_dict(d: dict, path: str, dim: int) -> Vehicle:
         raise ContractError(_join(path, "vz_min"), f"must be <= vz_max ({v.vz_max:g}), got {v.vz_min:g}")
     if v.fz_min > v.fz_max:
         raise ContractError(_join(path, "fz_min"), f"must be <= fz_max ({v.fz_max:g}), got {v.fz_min:g}")
-    speed = float(np.hypot(*v.initial_state[dim : dim + 2]))
-    if speed > v.v_max:
-        raise ContractError(
-            _join(path, "initial_state"), f"horizontal speed {speed:g} m/s exceeds v_max {v.v_max:g}"
-        )
+    from .constraints import hgon  # the model's speed set is the H-gon (3.30), whose corners pass v_max
+
+    horizontal = v.initial_state[dim : dim + 2]
+    if float(np.max(hgon(v.n_faces) @ horizontal)) > v.v_max * (1 + 1e-9):
+        raise ContractError(_join(path, "initial_state"), f"horizontal speed {float(np.hypot(*horizontal)):g} m/s "
+                            f"exceeds v_max {v.v_max:g} (outside the speed {v.n_faces}-gon)")
     return v
 
 
