@@ -616,21 +616,14 @@ def _local(cfg, mission: Mission, t: int, now, nominal, predictions, edge: float
     p = mission.problem
     dim = p.dim
     K = max(p.horizon, 1)
-    chosen = []
-    for c in range(len(p.vehicles)):
-        pos = now[c, :dim]
-        ahead = _path_ahead(nominal[c], pos, K)
-        inside = np.all(np.abs(ahead - pos) <= edge / 2, axis=1)
-        # the path from the nearest point on: the last step still inside the cube
+    aheads = [_path_ahead(nominal[c], now[c, :dim], K) for c in range(len(p.vehicles))]
+    chosen = []  # per UAV, the last step of its path (from its nearest point on) inside its cube
+    for c, ahead in enumerate(aheads):
+        inside = np.all(np.abs(ahead - now[c, :dim]) <= edge / 2, axis=1)
         chosen.append(int(np.argmin(inside)) - 1 if not inside.all() else K)
     held = p.formation is not None and mission.hold_formation
-    goals, far = [], 0.0
-    for c, v in enumerate(p.vehicles):
-        pos = now[c, :dim]
-        ahead = _path_ahead(nominal[c], pos, K)
-        k = max(chosen[0] if held else chosen[c], 0)
-        goals.append(ahead[k])
-        far = max(far, float(np.linalg.norm(ahead[k] - pos)))
+    goals = [ahead[max(chosen[0] if held else chosen[c], 0)] for c, ahead in enumerate(aheads)]
+    far = max(float(np.linalg.norm(g - now[c, :dim])) for c, g in enumerate(goals))
     stop = max(math.ceil(np.linalg.norm(now[c, dim:]) / (v.f_max / v.mass * p.dt)) for c, v in enumerate(p.vehicles))
     v_max = min(v.v_max for v in p.vehicles)
     horizon = min(math.ceil(cfg.detour * far / (v_max * p.dt)) + stop + 1, p.horizon - t)
