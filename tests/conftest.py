@@ -1,6 +1,12 @@
 import os
 import tempfile
 
+# Tests run small shapes, where XLA's compile time, not the compiled code's speed, is the
+# cost: with LLVM's optimisations off compiles take about a third (the benchmarks, run on
+# their own, keep them). Set before jax starts its backend; subprocesses inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 
 # References (filterpy, scipy, hand calculations) are float64; so are the exactness tests.

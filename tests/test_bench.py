@@ -15,7 +15,7 @@ def last_line(capsys):
 
 def test_tracking_bench_matches_filterpy_and_reports_a_ratio(capsys):
     with jax.enable_x64(False):  # the benchmark's own setting: float32
-        tracking_bench.main(["--scenarios", "30", "--reference", "10", "--repeats", "1"])
+        tracking_bench.main(["--scenarios", "30", "--reference", "10", "--reports", "20", "--repeats", "1"])
     line = last_line(capsys)
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())
@@ -24,7 +24,7 @@ def test_tracking_bench_matches_filterpy_and_reports_a_ratio(capsys):
 
 def test_eval_bench_reports_a_ratio(capsys):
     with jax.enable_x64(False):
-        eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2"])
+        eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2", "--horizon", "40"])
     line = last_line(capsys)
     assert line.startswith("ratio=") and "per_s_8=" in line
 
@@ -49,3 +49,15 @@ def test_grid_bench_agrees_with_scipy_certifies_and_reports_a_ratio(capsys):
     fields = dict(kv.split("=") for kv in last_line(capsys).split())
     assert fields["dbvf_equal"] == "True" and fields["certificate_8M"] == "optimal"
     assert fields["online_uncertified"] == "0" and "ratio" in fields
+
+
+def test_warmstart_bench_agrees_with_cold_and_reports_a_ratio(capsys):
+    from uavjax.bench import warmstart as warmstart_bench
+
+    with jax.enable_x64(False):  # the benchmark's own setting: float32
+        warmstart_bench.main(["--instances", "1", "--vehicles", "1", "--batch", "2", "--iterations", "30",
+                              "--restarts", "1"])
+    line = last_line(capsys)
+    assert line.startswith("ratio=")
+    fields = dict(kv.split("=") for kv in line.split())
+    assert {"feasible_frac", "median_gap", "relax_per_s", "wall_ratio", "ceiling", "repair_s"} <= set(fields)

@@ -183,3 +183,15 @@ def test_the_flight_passes_through_the_plan_states(relax_run):
     flown, plan = out.flight.states, out.planned.plan.states  # (n, C, T+1, 2d), (n, C, T/3+1, 2d)
     np.testing.assert_allclose(flown[:, :, ::3], plan, rtol=1e-5, atol=1e-2)
     np.testing.assert_array_equal(out.flight.controls[:, :, ::3], out.planned.plan.controls)
+
+
+def test_the_relaxation_needs_no_other_module_to_load_verify_first():
+    # verify loads its modules on first use: in a fresh process `verify.constraints` is not
+    # there until imported (the warm-start benchmark once failed so)
+    import subprocess
+    import sys
+
+    code = ("import uavjax.relax as R; from verify.instances import crossing; p = crossing(0); "
+            "R._response(R.config_for(p)); R.from_problem(p)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr

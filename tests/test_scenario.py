@@ -15,7 +15,8 @@ CFG = ScenarioConfig(horizon=60)
 
 @pytest.fixture(scope="module")
 def batch():
-    return jax.device_get(sample(jax.random.key(7), CFG, 64))
+    # `start` passed, not defaulted: jit compiles a call that passes it apart from one that does not
+    return jax.device_get(sample(jax.random.key(7), CFG, 64, 0))
 
 
 def test_shapes_and_counts(batch):
@@ -30,10 +31,10 @@ def test_shapes_and_counts(batch):
 
 def test_each_scenario_is_reproducible_from_seed_and_index(batch):
     # the same compiled batch size (a new one would recompile), started 30 scenarios later
-    again = jax.device_get(sample(jax.random.key(7), CFG, 64, start=30))
+    again = jax.device_get(sample(jax.random.key(7), CFG, 64, 30))
     for a, b in zip(jax.tree_util.tree_leaves(again), jax.tree_util.tree_leaves(batch)):
         np.testing.assert_allclose(a[:34], b[30:], rtol=1e-9, atol=1e-6)
-    other = jax.device_get(sample(jax.random.key(8), CFG, 64, start=30))
+    other = jax.device_get(sample(jax.random.key(8), CFG, 64, 30))
     assert not np.allclose(other.uav_start[:1], batch.uav_start[30:31])
 
 

@@ -146,7 +146,8 @@ CROSSING_PAIR = problem([vehicle((0, 0), (10, 0), (30, 0)), vehicle((15, -15), (
 
 
 @pytest.mark.parametrize("p", [ONE_BOX, CROSSING_PAIR], ids=["one_box", "crossing_pair"])
-@pytest.mark.parametrize("formulation", [verify.TIGHT, verify.PLAIN], ids=["tight", "plain"])
+@pytest.mark.parametrize("formulation", [verify.TIGHT, dataclasses.replace(verify.TIGHT, arrival_first=False),
+                                         verify.PLAIN], ids=["tight", "tight_faces_first", "plain"])
 def test_milp_optimum_equals_brute_force(p, formulation):
     reference = brute_force(p)
     assert math.isfinite(reference)
@@ -155,6 +156,7 @@ def test_milp_optimum_equals_brute_force(p, formulation):
         assert sol.status == "optimal"
         assert sol.objective == pytest.approx(reference, abs=1e-6)
         assert sol.bound == pytest.approx(reference, abs=1e-6)
+        assert 0 < sol.scip_s <= sol.time_s
 
 
 def test_the_disjunctions_matter_in_the_brute_force_instances():

@@ -30,6 +30,7 @@ import numpy as np
 import optax
 
 import verify
+from verify.constraints import axis_dynamics, formation_steps
 
 from .convert import corner_margin, fuel_weight, intruder_boxes, lookahead_steps, plan_horizon
 from .dynamics import VehicleLimits, discretize, hgon_normals, rollout
@@ -182,7 +183,7 @@ def from_problem(problem: verify.Problem, n_vehicles=None, n_boxes=None, n_movin
     tol = 0.0
     if problem.formation is not None:
         formation[: len(problem.vehicles)] = problem.formation.offsets
-        on[verify.constraints.formation_steps(problem)] = True
+        on[formation_steps(problem)] = True
         tol = problem.formation.tolerance
     moving_lo = [b.center - b.half_size - m for b in problem.moving_boxes]
     moving_hi = [b.center + b.half_size + m for b in problem.moving_boxes]
@@ -289,7 +290,7 @@ def _response(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
     with x = [p, v]. Φ: (T+1, 2, 2); G: (T+1, T, 2), zero for s >= t. Every axis shares them
     (the dynamics are per axis), so a whole rollout is one contraction, not a scan."""
     lim, T = cfg.vehicle, cfg.horizon
-    ax = verify.constraints.axis_dynamics(cfg.dt, lim.mass, lim.damping)  # the verifier's own step
+    ax = axis_dynamics(cfg.dt, lim.mass, lim.damping)  # the verifier's own step
     ad = np.array([[1.0, float(ax.a_pv)], [0.0, float(ax.a_vv)]])
     bd = np.array([float(ax.b_p), float(ax.b_v)])
     phi = np.stack([np.linalg.matrix_power(ad, t) for t in range(T + 1)])

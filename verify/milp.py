@@ -40,6 +40,11 @@ class Formulation:
     cuts: add the valid face-binary cuts. arrival: "staircase" or "per_step" (thesis).
     tighten: δ m; every safety inequality is tightened by δ (speeds by δ/dt, forces by
     δ m/dt²), so a float solution survives an exact re-check (`verify.repair`).
+    arrival_first: SCIP branches on the arrival binaries before any face binary. The cost
+    is arrival steps first and fuel after (ε F < 1), so the proof is mostly "no earlier
+    arrival exists"; deciding the arrival first splits the tree along that question
+    instead of along faces (cold solves of the reference family: median 2.6x faster). A
+    solver setting only: the rows, and so proofs, are unchanged.
     """
 
     big_m: float | None = None
@@ -47,6 +52,7 @@ class Formulation:
     cuts: bool = True
     arrival: str = "staircase"
     tighten: float = 0.0
+    arrival_first: bool = True
 
     def __post_init__(self):
         if self.arrival not in ("staircase", "per_step"):
@@ -56,7 +62,7 @@ class Formulation:
 
 
 TIGHT = Formulation()
-PLAIN = Formulation(big_m=1000.0, reach=False, cuts=False, arrival="per_step")
+PLAIN = Formulation(big_m=1000.0, reach=False, cuts=False, arrival="per_step", arrival_first=False)
 
 
 def _scale(c: float, lo, hi):
@@ -162,6 +168,10 @@ def build(problem: Problem, formulation: Formulation = TIGHT) -> Milp:
     for name in ("position", "velocity", "force", "fuel", "reached", "arrival", "faces", "separations", "min_speed",
                  "visits"):
         setattr(milp, name, _mapped(getattr(milp, name), of))
+    if formulation.arrival_first:
+        binaries = milp.arrival if formulation.arrival == "per_step" else milp.reached
+        for var in (b for row in binaries for b in row if not isinstance(b, (int, float))):
+            milp.scip.chgVarBranchPriority(var, 1)
     return milp
 
 

@@ -82,9 +82,10 @@ class WarmStart:
 class Solution:
     """The result of `solve`. status: optimal | gap_limit | time_limit | node_limit |
     infeasible | interrupted; objective: the best plan's cost (SCIP's float value), bound:
-    the proven lower bound, gap: (objective - bound) / |objective|; nodes, time_s: totals
-    over every SCIP run; runs: how many; plan: the best plan (floats, not yet exact:
-    see `repair`); reason: why, when infeasible."""
+    the proven lower bound, gap: (objective - bound) / |objective|; nodes: over every SCIP
+    run; time_s: wall time of the whole solve; scip_s: SCIP's own solving time, summed over
+    its runs (time_s less building models in Python and loading the start); runs: how many;
+    plan: the best plan (floats, not yet exact: see `repair`); reason: why, when infeasible."""
 
     status: str
     objective: float | None
@@ -96,6 +97,7 @@ class Solution:
     plan: Plan | None
     warm_start: WarmStart | None = None
     reason: str = ""
+    scip_s: float = 0.0
 
     @property
     def decided(self) -> bool:
@@ -205,7 +207,7 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
         bound = None  # stopped before the root LP: no bound yet
     reason = "SCIP proved that no plan meets every constraint" if status == "infeasible" else ""
     return Solution(status, objective, bound, _relative_gap(objective, bound), s.getNNodes(), s.getSolvingTime(), 1,
-                    plan, ws, reason)
+                    plan, ws, reason, s.getSolvingTime())
 
 
 def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, start_kind: str = "full") -> Solution:
@@ -219,18 +221,20 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
         return limits.time_limit - (time.perf_counter() - t0)
 
     if not (limits.decompose and len(p.vehicles) > 1 and p.formation is None and not milp.infeasible):
-        return _run(milp, limits, left(), start, start_kind)
+        sol = _run(milp, limits, left(), start, start_kind)
+        return dataclasses.replace(sol, time_s=time.perf_counter() - t0)
     parts = []
     for c in range(len(p.vehicles)):
         sub = build(restrict(p, [c]), milp.formulation)
         sol = _run(sub, limits, left(), None if start is None else restrict_plan(start, [c]), start_kind)
         if sol.status == "infeasible":
             reason = sol.reason.replace("vehicles[0]", f"vehicles[{c}]")
-            return dataclasses.replace(sol, reason=reason, time_s=time.perf_counter() - t0, runs=len(parts) + 1)
+            return dataclasses.replace(sol, reason=reason, time_s=time.perf_counter() - t0, runs=len(parts) + 1,
+                                       scip_s=sol.scip_s + sum(s.scip_s for s in parts))
         parts.append(sol)
         if sol.status not in DECIDED:
             break
-    nodes = sum(s.nodes for s in parts)
+    nodes, scip_s = sum(s.nodes for s in parts), sum(s.scip_s for s in parts)
     complete = len(parts) == len(p.vehicles) and all(s.bound is not None for s in parts)
     bound = sum(s.bound for s in parts) if complete else None
     ws = parts[0].warm_start
@@ -240,15 +244,16 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
             objective = sum(s.objective for s in parts)
             status = "optimal" if all(s.status == "optimal" for s in parts) else "gap_limit"
             return Solution(status, objective, bound, _relative_gap(objective, bound), nodes,
-                            time.perf_counter() - t0, len(parts), plan, ws)
+                            time.perf_counter() - t0, len(parts), plan, ws, scip_s=scip_s)
     if left() <= 0:
-        return Solution("time_limit", None, bound, None, nodes, time.perf_counter() - t0, len(parts), None, ws)
+        return Solution("time_limit", None, bound, None, nodes, time.perf_counter() - t0, len(parts), None, ws,
+                        scip_s=scip_s)
     # the vehicles' own optima conflict (or ran out of time): solve them together
     full = _run(milp, limits, left(), start, start_kind)
     if bound is not None and full.bound is not None and bound > full.bound:
         full = dataclasses.replace(full, bound=bound, gap=_relative_gap(full.objective, bound))
     return dataclasses.replace(full, nodes=full.nodes + nodes, time_s=time.perf_counter() - t0,
-                               runs=full.runs + len(parts))
+                               runs=full.runs + len(parts), scip_s=full.scip_s + scip_s)
 
 
 def _separated(problem: Problem, plan: Plan) -> bool:
@@ -287,6 +292,7 @@ def repair(problem: Problem, plan: Plan, tighten: float = 1e-3, free_arrival: bo
             continue
         s.fixVar(var, round(x))
     s.setParam("limits/time", 30.0)
+    s.setSeparating(SCIP_PARAMSETTING.OFF)
     s.optimize()
     if s.getNSols() == 0:
         return None, f"the plan's discrete choices admit no plan with a {tighten:g} m margin ({s.getStatus()})"

@@ -32,6 +32,8 @@ VARIANTS = {
     "tight, decomposed, SCIP defaults": (verify.TIGHT, dict(settings="default", decompose=True)),
     "tight without cuts, decomposed, separators off": (dataclasses.replace(verify.TIGHT, cuts=False),
                                                        dict(settings="fast", decompose=True)),
+    "tight without arrival-first branching, decomposed, separators off": (
+        dataclasses.replace(verify.TIGHT, arrival_first=False), dict(settings="fast", decompose=True)),
 }
 
 
