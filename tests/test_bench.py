@@ -24,7 +24,7 @@ def test_tracking_bench_matches_filterpy_and_reports_a_ratio(capsys):
 
 def test_eval_bench_reports_a_ratio(capsys):
     with jax.enable_x64(False):
-        eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2", "--horizon", "40"])
+        eval_bench.main(["--sizes", "8", "--chunk", "8", "--reference", "2"])
     line = last_line(capsys)
     assert line.startswith("ratio=") and "per_s_8=" in line
 

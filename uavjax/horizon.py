@@ -326,7 +326,9 @@ def make_plan(cfg: HorizonConfig, problem: verify.Problem, start: verify.Plan | 
         milp = verify.build(problem)
     except verify.ContractError as e:  # e.g. a UAV already inside a predicted box
         return _Made(None, time.perf_counter() - t0, False, math.nan, str(e))
-    limits = verify.Limits(time_limit=cfg.time_limit, gap=cfg.gap)
+    # SCIP stops at half the certifying gap: the repair's margin raises the cost a little past
+    # SCIP's own (with SCIP stopping at the gap itself, one plan of the study came to 1.0024e-4)
+    limits = verify.Limits(time_limit=cfg.time_limit, gap=cfg.gap / 2)
     solution = verify.solve(milp, limits, start=start)
     plan, reason = None, f"SCIP: {solution.status} {solution.reason}".strip()
     # SCIP's plan may use a constraint to within 1e-3 m (an arrival exactly at the goal

@@ -6,7 +6,7 @@ apart. Reference: the same pipeline jit-compiled for ONE scenario and called in 
 loop, i.e. what the batching buys. Last line: ratio=… (batched vs one at a time at the
 largest batch) ours_per_s=… ref_per_s=… compile_s=…
 
-    python -m uavjax.bench.eval [--sizes 1024 16384] [--chunk 1024] [--reference 64] [--horizon STEPS]
+    python -m uavjax.bench.eval [--sizes 1024 16384] [--chunk 1024] [--reference 64]
 """
 
 from __future__ import annotations
@@ -20,15 +20,13 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 16384])
     parser.add_argument("--chunk", type=int, default=1024)
     parser.add_argument("--reference", type=int, default=64, help="scenarios run one at a time")
-    parser.add_argument("--horizon", type=int, help="scenario steps (default: the scenario family's)")
     args = parser.parse_args(argv)
 
     import jax
 
     from uavjax.pipeline import Setup, eval_chunk, run_one
-    from uavjax.scenario import ScenarioConfig
 
-    setup = Setup() if args.horizon is None else Setup(scenario=ScenarioConfig(horizon=args.horizon))
+    setup = Setup()
     key = jax.random.key(0)
     print(f"backend={jax.default_backend()} scenario={setup.scenario.family} horizon={setup.scenario.horizon} "
           f"uavs<={setup.scenario.max_uavs} intruders<={setup.scenario.max_intruders}")
