@@ -59,9 +59,10 @@ class HorizonConfig:
     (head-on); detour: a local horizon has ceil(detour · distance to the local goal /
     (v_max dt)) steps plus the steps to stop; clear_steps: the horizon ends after this many
     steps without a predicted collision in the cube (predictions flicker near its edge);
-    rejoin_steps: a released formation is restored within this many steps (scenario 1); time_limit s and gap: SCIP's limits per
-    plan; report_sigma m, report_vel_sigma m/s, dropout: the ADS-B reports (one per step);
-    process_noise m²/s³: the Kalman filter's white-acceleration density.
+    rejoin_steps: a released formation is restored within this many steps (scenario 1);
+    time_limit s: SCIP's limit per plan; gap: a plan is certified within it (SCIP stops at
+    half of it); report_sigma m, report_vel_sigma m/s, dropout: the ADS-B reports (one per
+    step); process_noise m²/s³: the Kalman filter's white-acceleration density.
     """
 
     method: str = "dynamic"
