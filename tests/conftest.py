@@ -23,9 +23,9 @@ import pytest
 def relax_run():
     """planner=relax through the whole pipeline on 4 small scenarios (compiled once per
     session: test_relax and test_convert share it)."""
-    from uavjax.pipeline import Setup, run_batch
-    from uavjax.planners import PlannerConfig
-    from uavjax.scenario import ScenarioConfig
+    from uavjax.plan.pipeline import run_batch
+    from uavjax.sim.scenario import ScenarioConfig
+    from uavjax.sim.setup import PlannerConfig, Setup
 
     scenario = ScenarioConfig(horizon=30, airspace=(900.0, 900.0, 300.0), n_uavs=(3, 3), n_intruders=(1, 3),
                               n_boxes=(1, 2), n_popups=(1, 1), box_size=(60.0, 150.0), popup_reveal=(0.1, 0.5),

@@ -8,7 +8,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from uavjax.adsb import (
+from uavjax.sim.adsb import (
     AdsbConfig,
     RecordingError,
     read_recording,

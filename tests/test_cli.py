@@ -15,7 +15,7 @@ SMALL = ["planner=straight", "n_scenarios=40", "chunk_size=16", "scenario.horizo
 
 def uavjax_eval(*args, cwd):
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    return subprocess.run([sys.executable, "-m", "uavjax.cli", "eval", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "uavjax", "eval", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=600)
 
 
@@ -59,6 +59,8 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
         ("scenario=nope", "Could not find 'scenario/nope' (choose one of: encounter"),
         ("adsb.nacp=12", "adsb.nacp: must be an integer 1..11"),
         ("n_scenarios=0", "n_scenarios: must be >= 1"),
+        ("study=nope", "study: must be one of ('ch3_formations', 'ch4'), got 'nope'"),
+        ("planner.iterations=0", "planner.iterations: must be >= 1, got 0"),
     ],
 )
 def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
@@ -98,7 +100,7 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path):
     bad["vehicles"][0]["initial_state"] = [0.0, 0.0, 50.0, 20.0, 0.0, 0.0]  # inside the no-fly box
     for name, data in (("good.json", good), ("bad.json", bad)):
         (tmp_path / name).write_text(json.dumps(data))
-    run = lambda *a: subprocess.run([sys.executable, "-m", "uavjax.cli", "validate", *a], cwd=tmp_path,
+    run = lambda *a: subprocess.run([sys.executable, "-m", "uavjax", "validate", *a], cwd=tmp_path,
                                     capture_output=True, text=True)
     ok = run("good.json")
     assert ok.returncode == 0 and "problem is valid: 2 vehicles" in ok.stdout
@@ -116,7 +118,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     args = ["eval", "planner=straight", "n_scenarios=256", "chunk_size=16", "scenario.horizon=40", "progress=false", "plot=false",
             "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    proc = subprocess.Popen([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz"))) < 2 and time.time() < deadline:
@@ -125,7 +127,7 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     _, err = proc.communicate(timeout=120)
     saved = len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz")))
     assert 2 <= saved < 16 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(err.split())
-    again = subprocess.run([sys.executable, "-m", "uavjax.cli", *args], cwd=tmp_path, env=env,
+    again = subprocess.run([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())
@@ -144,8 +146,9 @@ def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
 
 def test_certify_exit_codes_and_certificate(tmp_path):
 
-    import verify
     from test_verify import FAST, SMALL, cruise
+
+    import verify
 
     plan, _ = verify.repair(SMALL, verify.solve(verify.build(SMALL), FAST).plan)
     verify.save_problem(tmp_path / "problem.json", SMALL)
@@ -154,7 +157,7 @@ def test_certify_exit_codes_and_certificate(tmp_path):
     verify.save_bundle(tmp_path / "bundle.json", SMALL, plan)
 
     def certify(*a):
-        return subprocess.run([sys.executable, "-m", "uavjax.cli", "certify", *a], cwd=tmp_path,
+        return subprocess.run([sys.executable, "-m", "uavjax", "certify", *a], cwd=tmp_path,
                               capture_output=True, text=True)
 
     ok = certify("plan.json", "--problem", "problem.json", "--out", "cert.json", "--write-model", "m.mps")
@@ -167,7 +170,7 @@ def test_certify_exit_codes_and_certificate(tmp_path):
     assert proved.returncode == 0 and "proof: proof (no plan costs less than" in proved.stdout, proved.stderr
 
     def check_proof(*a):
-        return subprocess.run([sys.executable, "-m", "uavjax.cli", "check-proof", *a], cwd=tmp_path,
+        return subprocess.run([sys.executable, "-m", "uavjax", "check-proof", *a], cwd=tmp_path,
                               capture_output=True, text=True)
 
     valid = check_proof("proof", "--problem", "problem.json")

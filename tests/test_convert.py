@@ -4,7 +4,7 @@ import jax
 import numpy as np
 
 import verify
-from uavjax.convert import intruder_boxes, to_plan, to_problem
+from uavjax.plan.convert import intruder_boxes, to_plan, to_problem
 
 
 def test_a_batch_scenario_converts_to_a_valid_problem_and_plan(relax_run):

@@ -7,7 +7,7 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavjax.dynamics import (
+from uavjax.sim.dynamics import (
     VehicleLimits,
     box_bound_residual,
     box_penetration,
@@ -34,7 +34,7 @@ def test_discretisation_equals_scipy_expm(dim, damping):
     e = scipy.linalg.expm(aug * dt)
     np.testing.assert_allclose(ad, e[:n, :n], rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(bd, e[:n, n:], rtol=1e-12, atol=1e-12)
-    if damping == 0:  # MODELS.md §1
+    if damping == 0:  # the closed form of docs/models.md, "Dynamics"
         np.testing.assert_allclose(bd[:dim], dt**2 / (2 * mass) * np.eye(dim), atol=1e-14)
 
 

@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from uavjax.evaluate import FT, SafetyConfig, evaluate, well_clear_violation
-from uavjax.planners import Trajectory
-from uavjax.scenario import Scenario, ScenarioConfig
-from uavjax.tracking import TrackerConfig, axis_models, track
+from uavjax.sim.dynamics import Trajectory
+from uavjax.sim.safety import FT, SafetyConfig, evaluate, well_clear_violation
+from uavjax.sim.scenario import Scenario, ScenarioConfig
+from uavjax.sim.tracking import TrackerConfig, axis_models, track
 
 T = 120
 CFG = ScenarioConfig(horizon=T, n_uavs=(1, 2), n_intruders=(0, 2), n_boxes=(0, 1), n_popups=(0, 1))
@@ -128,8 +128,8 @@ def test_separations_boxes_arrival_path_and_fuel_against_numpy():
     np.testing.assert_allclose(m.popup_distance[:, 0], [signed(u[50:, :3], *popup).min() for u in uavs],
                                rtol=1e-9)
     near = np.linalg.norm(uavs[..., :3] - uavs[:, -1:, :3], axis=-1) <= CFG.vehicle.goal_tolerance
-    np.testing.assert_array_equal(m.arrival_step, np.argmax(near, axis=1))
-    assert int(m.arrival_step[1]) <= T - 4
+    np.testing.assert_array_equal(m.reached_goal_step, np.argmax(near, axis=1))
+    assert int(m.reached_goal_step[1]) <= T - 4
     np.testing.assert_allclose(m.path_length, np.linalg.norm(np.diff(uavs[..., :3], axis=1), axis=-1).sum(-1))
     np.testing.assert_allclose(m.fuel, np.abs(controls).sum((1, 2)) * CFG.dt)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_risk import reference_distance
 
-from uavjax import grid
+from uavjax.grids import maps as grid
 from verify.grid import GridProblem, certify_path, potentials_from_tree, solve_milp
 
 
@@ -96,14 +96,14 @@ def test_moving_ai_maps_and_scenarios(tmp_path):
     for ln in scen:
         out = grid.plan(GridProblem(free, ln.start, ln.goal, "octile"))
         assert out.certificate.optimal and out.length == pytest.approx(ln.optimal, abs=1e-6)
-    run = subprocess.run([sys.executable, "-m", "uavjax.cli", "grid", "certify", "t.map", "t.scen", "--json"],
+    run = subprocess.run([sys.executable, "-m", "uavjax", "grid", "certify", "t.map", "t.scen", "--json"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     records = json.loads(run.stdout)
     assert len(records) == len(lines) and all(r["certificate"] == "optimal" for r in records)
     assert all(r["length"] == pytest.approx(r["scen_optimal"], abs=1e-6) for r in records)
     (tmp_path / "bad.map").write_text("type octile\nheight 2\nwidth 3\nmap\n..@\n.x.\n")
-    bad = subprocess.run([sys.executable, "-m", "uavjax.cli", "grid", "plan", "bad.map", "--start", "0,0", "--goal",
+    bad = subprocess.run([sys.executable, "-m", "uavjax", "grid", "plan", "bad.map", "--start", "0,0", "--goal",
                           "1,0"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 3 and "map row 1: unknown cell characters ['x']" in bad.stderr
 

@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 
 import verify
-from uavjax import chapter3
-from uavjax.horizon import (
+from uavjax.plan.horizon import (
     HorizonConfig,
     Mission,
     cube_edge,
-    fly,
-    fly_batch,
+    fly_mission,
+    fly_missions,
     relation,
     t_collision,
 )
+from uavjax.studies import chapter3
 
 CFG = HorizonConfig()
 
@@ -64,7 +64,7 @@ def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="horizon.loop.r: must be >= 1"):
         HorizonConfig(r=0.5)
     with pytest.raises(ValueError, match="horizon.formations"):
-        chapter3.StudyConfig(formations=("diamond",))
+        chapter3.Chapter3Config(formations=("diamond",))
     m = chapter3.mission("linear", 1, intruders="none")
     assert len(chapter3.mission("trapezoid", 2, n_uavs=5).problem.vehicles) == 5  # 3 to 5 UAVs
     with pytest.raises(ValueError, match="n_uavs"):
@@ -88,7 +88,7 @@ def _closed_form(problem: verify.Problem, s0: np.ndarray, controls: np.ndarray) 
 
 def test_flight_without_intruders_is_the_predefined_path():
     m = chapter3.mission("triangle", 2, intruders="none")
-    flight = fly(m, CFG)
+    flight = fly_mission(m, CFG)
     assert flight.planned[0] and not any(flight.planned[1:]) and not any(flight.horizon)
     assert flight.certified[0] is True
     predefined = verify.certify(m.problem, verify.Plan(flight.states, flight.controls), verify.Limits(gap=1e-4))
@@ -114,7 +114,7 @@ HEAD_ON = (np.array([1100.0, 305.0]), np.array([-30.0, 0.0]))  # at 30 m/s strai
 
 def _head_on(method: str) -> tuple[Mission, dict]:
     m = _mission(*HEAD_ON)
-    return m, fly(m, dataclasses.replace(CFG, method=method))
+    return m, fly_mission(m, dataclasses.replace(CFG, method=method))
 
 
 @pytest.mark.parametrize("method", ["dynamic", "fixed"])
@@ -139,19 +139,19 @@ def test_separation_from_an_intruder_on_a_collision_course(method):
 def test_relax_loop_is_batched_exact_and_reproducible():
     cfg = dataclasses.replace(CFG, planner="relax", relax_iterations=150, relax_restarts=4)
     missions = [_mission(*HEAD_ON), _mission(np.array([1000.0, 600.0]), np.array([-20.0, -10.0]))]
-    flights = fly_batch(missions, cfg)
+    flights = fly_missions(missions, cfg)
     for mission, flight in zip(missions, flights):
         row = chapter3.score(mission, flight, CFG.threat_radius)
         assert row["failed"] == 0 and row["los_count"] == 0 and row["cost"] is not None
         assert all(c is False for c in flight.certified if c is not None)  # relaxed plans prove no bound
-    again = fly_batch(missions, cfg)
+    again = fly_missions(missions, cfg)
     for a, b in zip(flights, again):
         np.testing.assert_array_equal(a.states, b.states)
 
 
 def test_ch3_experiment_writes_table_and_figures_and_resumes(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    args = [sys.executable, "-m", "uavjax.cli", "eval", "+experiment=ch3_formations", "horizon.formations=[linear]",
+    args = [sys.executable, "-m", "uavjax", "eval", "+experiment=ch3_formations", "horizon.formations=[linear]",
             "horizon.scenarios=[2]", "horizon.methods=[dynamic]", "progress=false", "hydra.run.dir=run"]
     proc = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr
@@ -163,8 +163,8 @@ def test_ch3_experiment_writes_table_and_figures_and_resumes(tmp_path):
     assert (tmp_path / "run/ch3-time-linear.png").stat().st_size > 10_000
     saved = tmp_path / "run/flights/linear-s2-dynamic.json"
     before = saved.read_text()
-    study = chapter3.StudyConfig(formations=("linear",), scenarios=(2,), methods=("dynamic",))
-    again = chapter3.run_study(study, tmp_path / "run", progress=False, plot=False)  # reuses the flight
+    study = chapter3.Chapter3Config(formations=("linear",), scenarios=(2,), methods=("dynamic",))
+    again = chapter3.run_chapter3(study, tmp_path / "run", progress=False, plot=False)  # reuses the flight
     assert saved.read_text() == before and again["table"] == summary["table"]
     bad = subprocess.run([*args[:5], "horizon.loop.r=0.5"], cwd=tmp_path, env=env, capture_output=True, text=True, check=False,
                          timeout=300)

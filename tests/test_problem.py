@@ -133,3 +133,10 @@ def test_plan_shapes_are_checked_against_the_problem():
     plan["controls"] = np.zeros((2, 3, 3)).tolist()
     with pytest.raises(ContractError, match="controls: must have shape"):
         verify.plan_from_dict(plan)
+
+
+def test_a_missing_plan_is_a_contract_error_not_a_traceback():
+    from verify.instances import crossing
+
+    with pytest.raises(ContractError, match="plan: must be a verify.Plan, got NoneType"):
+        verify.repair(crossing(0), None)

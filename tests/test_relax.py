@@ -11,7 +11,7 @@ import pytest
 from test_verify import LINE, cruise, problem, vehicle
 
 import verify
-from uavjax import relax as R
+from uavjax.plan import relax as R
 from verify.instances import crossing
 
 
@@ -104,7 +104,7 @@ def test_restarts_and_seeds_are_reproducible(relaxed):
 
 
 def test_separation_gradient_through_the_tracker_matches_central_differences():
-    from uavjax.tracking import TrackerConfig
+    from uavjax.sim.tracking import TrackerConfig
 
     p = crossing(2, n_vehicles=1, horizon=12, n_boxes=1)
     cfg = R.config_for(p, restarts=1, arrival_offsets=(0, 2), iterations=40)
@@ -151,7 +151,7 @@ MASKS = {"start": "active", "goal": "active", "formation": "active", "box_lo": "
 
 
 def test_the_scenario_instance_is_the_problem_instance(relax_run):
-    from uavjax.convert import lookahead_steps, to_problem
+    from uavjax.plan.convert import lookahead_steps, to_problem
 
     setup, out = relax_run
     until = lookahead_steps(setup.scenario, 3, 15.0)
@@ -191,7 +191,7 @@ def test_the_relaxation_needs_no_other_module_to_load_verify_first():
     import subprocess
     import sys
 
-    code = ("import uavjax.relax as R; from verify.instances import crossing; p = crossing(0); "
+    code = ("import uavjax.plan.relax as R; from verify.instances import crossing; p = crossing(0); "
             "R._response(R.config_for(p)); R.from_problem(p)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr

@@ -10,7 +10,7 @@ from scipy.ndimage import binary_dilation
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from uavjax import risk
+from uavjax.grids import risk
 
 
 def reference_distance(free, goal, octile):

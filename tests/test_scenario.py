@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from uavjax.dynamics import discretize, rollout
-from uavjax.planners import straight
-from uavjax.scenario import ScenarioConfig, formation_offsets, sample
+from uavjax.plan.baseline import straight
+from uavjax.sim.dynamics import discretize, rollout
+from uavjax.sim.scenario import ScenarioConfig, formation_offsets, sample
 
 CFG = ScenarioConfig(horizon=60)
 

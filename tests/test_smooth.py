@@ -5,8 +5,8 @@ import jax
 import numpy as np
 import pytest
 
-from uavjax import smooth as smoother
-from uavjax.smooth import bezier, control_points
+from uavjax.plan import smoothing as smoother
+from uavjax.plan.smoothing import bezier, control_points
 
 smooth = jax.jit(smoother.smooth)  # compiled once per shape, not op by op
 positions = jax.jit(smoother.positions, static_argnums=1)

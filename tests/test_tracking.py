@@ -8,7 +8,7 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavjax.tracking import TrackerConfig, axis_models, lookahead_position, predict, prior_cov, track, track_batch
+from uavjax.sim.tracking import TrackerConfig, axis_models, lookahead_position, predict, prior_cov, track, track_batch
 
 POS_SIGMA = np.array([12.0, 12.0, 23.0])
 VEL_SIGMA = np.array([1.2, 1.2, 2.3])

@@ -491,3 +491,15 @@ def test_repair_keeps_a_hover_after_arrival_under_min_speed():
     for free in (False, True):
         plan, why = verify.repair(p, sol.plan, free_arrival=free)
         assert plan is not None and verify.check(p, plan).feasible, why
+
+
+def test_relative_gap_and_arrival_step_by_hand():
+    assert verify.relative_gap(40.0, 39.0) == pytest.approx(1 / 40)
+    assert verify.relative_gap(40.0, 41.0) == 0.0  # a bound above the cost proves nothing more
+    assert verify.relative_gap(0.5, 0.25) == pytest.approx(0.25)  # below one step: absolute
+    assert verify.relative_gap(40.0, None) is None
+    from verify.constraints import arrival_step
+
+    assert arrival_step([False, True, False, True, True]) == 3  # the last entry that stays
+    assert arrival_step([True, True, True]) == 0
+    assert arrival_step([True, True, False]) == -1

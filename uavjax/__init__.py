@@ -1,41 +1,28 @@
 """uavjax: batched, differentiable UAV encounter evaluation in JAX.
 
 One scenario at a time in every function, `jax.vmap` at the edges, `lax.scan` over time.
-The exact verifier lives in the sibling package `verify` (numpy + pyscipopt, no JAX).
+The wings follow the data flow and import downwards only: `sim` (the world) <- `plan`
+(planners) <- `grids`, `studies` (the thesis's experiments) <- `app` (CLI, eval job);
+docs/architecture.md draws it. The exact verifier is the sibling package `verify` (numpy +
+pyscipopt, no JAX). The names below are the public API, loaded on first use.
 """
 
-import importlib
-
-# Loaded on first use (PEP 562), so `uavjax certify` and `uavjax validate`, which need
-# only `verify`, do not pay JAX's start-up.
-_EXPORTS = {
-    "adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports"),
-    "bayes_grid": ("GridScenario", "OnlineConfig", "StudyConfig", "chapter4", "fly", "run_study"),
-    "convert": ("intruder_boxes", "to_plan", "to_problem"),
-    "dynamics": ("VehicleLimits", "discretize", "rollout"),
-    "evaluate": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
-    "horizon": ("Edge", "Flight", "HorizonConfig", "Mission", "cube_edge", "fly_batch", "make_plan", "make_plans",
-                "relation", "t_collision"),
-    "grid": ("GridPlan", "MapError", "read_map", "read_scen", "write_map", "write_scen"),
-    "pipeline": ("Outcome", "PLANNERS", "Setup", "eval_chunk", "run_batch", "run_one"),
-    "planners": ("PlannerConfig", "Trajectory", "straight"),
-    "risk": ("CellWeights", "RiskConfig", "cell_weights", "dbvf", "inflate", "next_cell_gaussian", "next_cell_uniform",
-             "refine"),
-    "smooth": ("Smoothed", "smooth"),
-    "scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
-    "tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
-}
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+from ._lazy import exports
 
 __version__ = "0.1.0"
-__all__ = sorted(_MODULE_OF)
 
-
-def __getattr__(name):
-    if name in _MODULE_OF:
-        return getattr(importlib.import_module(f".{_MODULE_OF[name]}", __name__), name)
-    raise AttributeError(f"module 'uavjax' has no attribute {name!r}")
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = exports(__name__, {
+    ".sim": ("AdsbConfig", "Metrics", "PlannerConfig", "Recording", "RecordingError", "Reports", "SafetyConfig",
+             "Scenario", "ScenarioConfig", "Setup", "Track", "TrackerConfig", "Trajectory", "VehicleLimits",
+             "axis_models", "discretize", "evaluate", "predict", "read_recording", "rollout", "sample",
+             "sample_one", "sample_reports", "track", "track_batch", "well_clear_violation"),
+    ".plan": ("Edge", "HorizonConfig", "MadePlan", "Mission", "MissionFlight", "Outcome", "PLANNERS", "Smoothed",
+              "cube_edge", "eval_chunk", "fly_mission", "fly_missions", "intruder_boxes", "make_plan", "make_plans",
+              "relation", "relax", "run_batch", "run_one", "smooth", "straight", "t_collision", "to_plan",
+              "to_problem"),
+    ".grids": ("CellWeights", "GridPlan", "GridScenario", "MapError", "OnlineConfig", "OnlineFlight", "RiskConfig",
+               "cell_weights", "dbvf", "fly_online", "inflate", "next_cell_gaussian", "next_cell_uniform",
+               "read_map", "read_scen", "refine", "write_map", "write_scen"),
+    ".studies": ("STUDIES", "Chapter3Config", "Chapter4Config", "grid_scenario", "mission", "run_chapter3",
+                 "run_chapter4"),
+})

@@ -13,7 +13,8 @@ import importlib
 # contract) never import pyscipopt, so a proof can be re-checked where no solver exists.
 _EXPORTS = {
     "certificate": ("VERDICTS", "Certificate", "certify"),
-    "exact": ("Feasibility", "Violation", "check", "simulate"),
+    "constraints": ("arrival_steps",),
+    "exact": ("Feasibility", "Violation", "check", "relative_gap", "simulate"),
     "milp": ("PLAIN", "TIGHT", "Formulation", "Milp", "build", "model", "reach"),
     "problem": ("SCHEMA_VERSION", "Box", "ContractError", "Formation", "MovingBox", "Plan", "PopUp", "Problem",
                 "Vehicle", "check_plan", "check_problem", "load_bundle", "load_plan", "load_problem", "plan_from_dict",

@@ -2,8 +2,8 @@
 
 Feasibility is exact (`verify.exact`, rationals, no tolerance). Optimality comes from a
 SCIP run warm-started with the plan: its dual bound is a floating-point claim of SCIP's
-(within its feasibility tolerance 1e-6), stated as such in the certificate; issue 7's
-proof files make it exact.
+(within its feasibility tolerance 1e-6), stated as such in the certificate; the VIPR
+proofs of `verify.proof` make it exact.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from fractions import Fraction
 
 import pyscipopt
 
-from .exact import Feasibility, check
+from .exact import Feasibility, check, relative_gap
 from .milp import TIGHT, Formulation, build
 from .problem import SCHEMA_VERSION, Plan, Problem, plan_to_dict
 from .solving import Limits, Solution, repair, solve
@@ -32,7 +32,7 @@ class Certificate:
     plan exists) | suboptimal (feasible, proven farther than limits.gap from the optimum)
     | undecided (feasible, the limits ran out first); exit_code: 0 / 1 / 1 / 1 / 2.
     feasibility: the exact check of the plan; cost: its exact cost (None if infeasible);
-    bound: SCIP's lower bound on the optimum; gap: (cost - bound) / cost; solution: the
+    bound: SCIP's lower bound on the optimum; gap: `relative_gap(cost, bound)`; solution: the
     SCIP run; better: SCIP's better plan, repaired and exactly checked, when it found one.
     """
 
@@ -139,7 +139,7 @@ def certify(problem: Problem, plan: Plan, limits: Limits | None = None, formulat
         return Certificate("violated", feas, None, bound, None, solution, limits, formulation, better, better_cost,
                            reason=f"{len(feas.violations)} constraint(s) broken")
     cost = feas.cost
-    gap = None if bound is None else max(float(cost) - bound, 0.0) / max(abs(float(cost)), 1e-9)
+    gap = relative_gap(cost, bound)
     if gap is not None and gap <= limits.gap + 1e-9:
         verdict, reason = "certified", ""
     elif solution.status == "optimal":

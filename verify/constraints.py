@@ -1,7 +1,7 @@
 """What a `Problem`'s constraints ARE, written once for both the MILP (`verify.milp`) and
 the exact checker (`verify.exact`), so the two can never describe different problems.
 
-Conventions (MODELS §1-3, thesis 3.23-3.39; docs/models.md):
+Conventions (thesis 3.23-3.39; docs/models.md):
 - steps t = 0..T; the state at t = 0 is data; every constraint on states holds at
   t = 1..T, every constraint on controls at t = 0..T-1;
 - the dynamics per axis: p' = p + a_pv v + b_p f, v' = a_vv v + b_v f (exact zero-order
@@ -23,53 +23,11 @@ Conventions (MODELS §1-3, thesis 3.23-3.39; docs/models.md):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from fractions import Fraction
 
 import numpy as np
 
 from .problem import Problem
-
-
-@dataclass(frozen=True)
-class AxisDynamics:
-    """One step of one axis: p' = p + a_pv v + b_p f, v' = a_vv v + b_v f (exact rationals)."""
-
-    a_pv: Fraction
-    a_vv: Fraction
-    b_p: Fraction
-    b_v: Fraction
-
-
-def axis_dynamics(dt: float, mass: float, damping: float) -> AxisDynamics:
-    """Zero-order hold of p' = v, v' = (f - D v)/m over dt (thesis 3.23)."""
-    if damping == 0:
-        dt_, m = Fraction(dt), Fraction(mass)
-        return AxisDynamics(a_pv=dt_, a_vv=Fraction(1), b_p=dt_ * dt_ / (2 * m), b_v=dt_ / m)
-    k = damping / mass
-    one_minus_e = -math.expm1(-k * dt)
-    return AxisDynamics(
-        a_pv=Fraction(one_minus_e / k),
-        a_vv=Fraction(1.0 - one_minus_e),
-        b_p=Fraction((dt - one_minus_e / k) / (k * mass)),
-        b_v=Fraction(one_minus_e / (k * mass)),
-    )
-
-
-def hgon(n_faces: int) -> np.ndarray:
-    """(H, 2) face normals of the speed and force H-gons (thesis 3.30, 3.33)."""
-    angle = 2 * np.pi * np.arange(1, n_faces + 1) / n_faces
-    return np.stack([np.sin(angle), np.cos(angle)], axis=-1)
-
-
-def hgon_axis_extent(n_faces: int, radius: float) -> np.ndarray:
-    """(2,) the largest |x| and |y| inside the H-gon {u: a_h·u <= radius}: at a vertex."""
-    a = hgon(n_faces)
-    b = np.roll(a, -1, axis=0)
-    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    vertices = radius * np.stack([(b[:, 1] - a[:, 1]) / det, (a[:, 0] - b[:, 0]) / det], axis=-1)
-    return np.abs(vertices).max(axis=0) * (1 + 1e-9)  # outward, so a bound stays valid
 
 
 @dataclass(frozen=True)
@@ -116,3 +74,20 @@ def formation_steps(problem: Problem) -> list[int]:
     released = set(f.release_steps) if f.mode == "released" else set()
     return [t for t in range(1, problem.horizon + 1) if t not in released]
 
+
+def arrival_step(inside) -> int:
+    """The arrival step (3.38) from a vehicle's per-step "inside its goal window" flags
+    (T+1,): the first step from which it stays inside until T; -1 if it never does."""
+    step = -1
+    for t in range(len(inside) - 1, -1, -1):
+        if not inside[t]:
+            break
+        step = t
+    return step
+
+
+def arrival_steps(problem: Problem, states: np.ndarray) -> np.ndarray:
+    """(C,) every vehicle's arrival step (`arrival_step`) for float states (C, T+1, 2d)."""
+    dim = problem.dim
+    return np.asarray([arrival_step(np.all(np.abs(states[c, :, :dim] - v.goal) <= v.goal_tolerance, axis=-1))
+                       for c, v in enumerate(problem.vehicles)])

@@ -13,7 +13,8 @@ from fractions import Fraction
 
 import numpy as np
 
-from .constraints import axis_dynamics, formation_steps, hgon, obstacles_at
+from .constraints import arrival_step, formation_steps, obstacles_at
+from .kinematics import axis_dynamics, hgon
 from .problem import Plan, Problem, validate
 
 KINDS = ("force", "vertical_force", "speed", "vertical_speed", "min_speed", "position", "static_box", "popup",
@@ -123,7 +124,7 @@ def check(problem: Problem, plan: Plan) -> Feasibility:
                 bad.append(Violation("vertical_force", c, t, float(max(Fraction(v.fz_min) - f[c, t, 2],
                                                                         f[c, t, 2] - Fraction(v.fz_max)))))
         at_goal = [max(abs(x[c, t, :dim] - goal)) <= tol for t in range(T + 1)]
-        a = next((t for t in range(T + 1) if all(at_goal[t:])), -1)
+        a = arrival_step(at_goal)
         arrival.append(a)
         if a < 0:
             bad.append(Violation("goal", c, T, float(max(abs(x[c, T, :dim] - goal)) - tol)))
@@ -170,3 +171,14 @@ def check(problem: Problem, plan: Plan) -> Feasibility:
     cost = None if min(arrival) < 0 else sum(arrival) + Fraction(problem.fuel_weight) * fuel
     deviation = float(np.max(np.abs(np.asarray(plan.states, float) - x.astype(float)))) if x.size else 0.0
     return Feasibility(tuple(bad), x, tuple(arrival), fuel, cost, deviation)
+
+
+def relative_gap(cost, bound) -> float | None:
+    """How far a plan of `cost` can be from the optimum when no plan costs less than
+    `bound`: max(cost - bound, 0) / max(|cost|, 1); None without a bound. Relative above one
+    step of arrival (every real plan's cost), absolute below it, where only hover fuel is
+    left and a 1e-3 m repair margin alone moves the cost by ~1e-5."""
+    if bound is None:
+        return None
+    cost = float(cost)
+    return max(cost - float(bound), 0.0) / max(abs(cost), 1.0)

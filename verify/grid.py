@@ -1,5 +1,5 @@
 """Shortest grid paths, certified exactly: the grid MILP (thesis 4.25-4.30 with the arc
-cost fixed, MODELS §8) and an optimality certificate that needs no MILP solve.
+cost fixed, thesis chapter 4) and an optimality certificate that needs no MILP solve.
 
 A grid is (rows, cols) of free cells; moves are "king" (8 neighbours, unit steps) or
 "octile" (√2 diagonals, only where both orthogonal neighbours are free: the Moving AI

@@ -1,4 +1,4 @@
-"""The chapter-3 mixed-integer program of a `Problem` (thesis 3.1-3.39, MODELS §1-3, §6).
+"""The chapter-3 mixed-integer program of a `Problem` (thesis 3.1-3.39, formations 3.3.1).
 
 `model(problem, formulation)` writes the constraints of `verify.constraints` as a MILP
 of plain rows (`verify.linear`, no solver: what proofs and their checker read), and
@@ -25,8 +25,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from . import linear
-from .constraints import axis_dynamics, formation_steps, hgon, hgon_axis_extent, obstacles_at
+from .constraints import arrival_steps, formation_steps, obstacles_at
+from .kinematics import axis_dynamics, hgon, hgon_axis_extent
 from .linear import quicksum
 from .problem import Plan, Problem, validate
 
@@ -552,20 +554,6 @@ def _put_faces(put, faces, coord, pick_one, named=None):
         best = next((n for n, (f, _, _) in enumerate(faces) if f == named), best)
     for n, (_, b, _) in enumerate(faces):
         put(b, n == best if pick_one else (slack[n] >= 0 or n == best))
-
-
-def arrival_steps(problem: Problem, states: np.ndarray) -> np.ndarray:
-    """(C,) the first step from which each vehicle holds its goal until T; -1 if never."""
-    dim, out = problem.dim, []
-    for c, v in enumerate(problem.vehicles):
-        inside = np.all(np.abs(states[c, :, :dim] - v.goal) <= v.goal_tolerance, axis=-1)
-        a = -1
-        for t in range(problem.horizon, -1, -1):
-            if not inside[t]:
-                break
-            a = t
-        out.append(a)
-    return np.asarray(out)
 
 
 def solution_plan(milp: Milp, values) -> Plan:

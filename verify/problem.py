@@ -1,7 +1,7 @@
 """The contract between the JAX core and the verifier: `Problem` and `Plan` as plain data.
 
-A `Problem` is ONE scenario instance of the chapter-3 mixed-integer program (MODELS.md
-§1-3, thesis 3.11-3.39): vehicles with their limits, the horizon, static boxes, pop-ups
+A `Problem` is ONE scenario instance of the chapter-3 mixed-integer program (thesis
+3.11-3.39; docs/models.md): vehicles with their limits, the horizon, static boxes, pop-ups
 with reveal steps, moving intruder boxes per step (already predicted and inflated), the
 formation, separation minima and cost weights. A `Plan` holds per vehicle the states and
 controls per step, plus the discrete choices when known.
@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .kinematics import hgon
 
 SCHEMA_VERSION = 1
 FORMATION_MODES = ("fixed", "released")
@@ -55,7 +57,7 @@ class PopUp:
 
 @dataclass(frozen=True)
 class MovingBox:
-    """An intruder's predicted box per step (thesis 3.34, MODELS §2).
+    """An intruder's predicted box per step (thesis 3.34).
 
     center: (T+1, dim) m predicted centre; half_size: (T+1, dim) m, the separation
     minimum plus 2 sigma of the predicted position; until: the last step the box counts
@@ -70,7 +72,7 @@ class MovingBox:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """One UAV (MODELS §1). Speeds in m/s, forces in N, positions in m.
+    """One UAV (thesis 3.11-3.33). Speeds in m/s, forces in N, positions in m.
 
     initial_state: (2*dim,) [p, v]; goal: (dim,); waypoints: (W, dim).
     Horizontal limits are H-gons with `n_faces` faces (thesis 3.30, 3.33).
@@ -94,7 +96,7 @@ class Vehicle:
 
 @dataclass(frozen=True)
 class Formation:
-    """Offsets of every vehicle from vehicle 0 (the leader), (C, dim) m (MODELS §6).
+    """Offsets of every vehicle from vehicle 0 (the leader), (C, dim) m (thesis 3.3.1).
 
     Held as |p_c - p_0 - offset_c| <= tolerance (m) per axis at every step 1..T.
     mode "fixed": held at every step (thesis scenario 2); "released": not held at
@@ -242,9 +244,7 @@ def _vehicle_from_dict(d: dict, path: str, dim: int) -> Vehicle:
         raise ContractError(_join(path, "vz_min"), f"must be <= vz_max ({v.vz_max:g}), got {v.vz_min:g}")
     if v.fz_min > v.fz_max:
         raise ContractError(_join(path, "fz_min"), f"must be <= fz_max ({v.fz_max:g}), got {v.fz_min:g}")
-    from .constraints import hgon  # the model's speed set is the H-gon (3.30), whose corners pass v_max
-
-    horizontal = v.initial_state[dim : dim + 2]
+    horizontal = v.initial_state[dim : dim + 2]  # the speed set is the H-gon (3.30): its corners pass v_max
     if float(np.max(hgon(v.n_faces) @ horizontal)) > v.v_max * (1 + 1e-9):
         raise ContractError(_join(path, "initial_state"), f"horizontal speed {float(np.hypot(*horizontal)):g} m/s "
                             f"exceeds v_max {v.v_max:g} (outside the speed {v.n_faces}-gon)")
@@ -455,6 +455,8 @@ def validate(problem: Problem, plan: Plan | None = None) -> None:
 
 def check_plan(plan: Plan, problem: Problem) -> None:
     """Shapes of a plan against its problem."""
+    if not isinstance(plan, Plan):
+        raise ContractError("plan", f"must be a verify.Plan, got {type(plan).__name__} (did the solve find none?)")
     want = (len(problem.vehicles), problem.horizon + 1, 2 * problem.dim)
     if plan.states.shape != want:
         raise ContractError("states", f"must have shape {want} for this problem, got {plan.states.shape}")

@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from pyscipopt import SCIP_PARAMSETTING, quicksum
 
+from .constraints import arrival_steps
 from .exact import simulate
-from .milp import TIGHT, Milp, arrival_steps, build, plan_values, solution_plan
+from .milp import TIGHT, Milp, build, plan_values, solution_plan
 from .problem import Plan, Problem, check_plan, restrict, restrict_plan
 
 DECIDED = ("optimal", "gap_limit")

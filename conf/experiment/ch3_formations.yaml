@@ -3,8 +3,7 @@
 # boxes and two crossing intruders, formation released while danger is sensed (scenario 1)
 # or held (scenario 2), Method 1 (the whole airspace every step) against Method 2 (the
 # fast-dynamic finite horizon): `uavjax eval +experiment=ch3_formations`.
-defaults:
-  - override /planner: horizon
+study: ch3_formations
 
 horizon:
   formations: [linear, triangle, trapezoid]

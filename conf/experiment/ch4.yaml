@@ -2,8 +2,7 @@
 # Thesis chapter 4: the Bayesian online grid planner on the easy / medium / hard
 # scenarios and randomised variants, the window solved by the MILP, value iteration and
 # Floyd-Warshall side by side: `uavjax eval +experiment=ch4`.
-defaults:
-  - override /planner: bayes_grid
+study: ch4
 
 grid:
   scenarios: [easy, medium, hard]

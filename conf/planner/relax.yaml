@@ -1,4 +1,4 @@
-# The JAX relaxation of each scenario's MILP (uavjax.relax), planned once at step 0 against
+# The JAX relaxation of each scenario's MILP (uavjax.plan.relax), planned once at step 0 against
 # the static boxes, the pop-ups and the intruders' predicted 2-sigma boxes, on a plan grid of
 # `step` scenario steps; `verify.sample` of its plans are repaired and certified by SCIP.
 defaults:

@@ -1,4 +1,4 @@
-# Thesis chapter 3 setup (MODELS.md §1, §5, §6): three quadcopters in a linear formation,
+# Thesis chapter 3 setup (thesis §3.4; docs/models.md, "Scenarios"): three quadcopters in a linear formation,
 # dt = 1 s, 5-35 m/s, 10 m safety margin, fixed obstacles and intruder aircraft. The
 # thesis gives no coordinates; the layout is drawn at random within these limits.
 defaults:

@@ -24,7 +24,8 @@ def main(argv=None):
 
     import jax
 
-    from uavjax.pipeline import Setup, eval_chunk, run_one
+    from uavjax.plan.pipeline import eval_chunk, run_one
+    from uavjax.sim.setup import Setup
 
     setup = Setup()
     key = jax.random.key(0)

@@ -6,8 +6,8 @@ the online planner on the three chapter-4 scenarios.
    DBVF); reference = for each grid, build its graph and run
    `scipy.sparse.csgraph.dijkstra` from the goal. Every distance is compared.
 2. One 2,000 × 4,000 layout (walls with gaps, 10 % random obstacles, octile moves):
-   `uavjax.grid.plan` — graph, Dijkstra, exact potentials, the certificate in Q(√2).
-3. `uavjax.bayes_grid.fly` on easy / medium / hard with each window solver: steps, per-
+   `uavjax.grids.maps.plan` — graph, Dijkstra, exact potentials, the certificate in Q(√2).
+3. `uavjax.grids.online.fly_online` on easy / medium / hard with each window solver: steps, per-
    step planning time, window plans the certificate did not prove optimal.
 Last line: ratio=<scipy loop / batched DBVF> certified_8M_s=… online_steps=… …
 
@@ -27,8 +27,8 @@ def batched(n: int, rows: int = 40, cols: int = 20, seed: int = 0):
     import jax.numpy as jnp
     from scipy.sparse.csgraph import dijkstra
 
-    from uavjax import risk
-    from uavjax.grid import graph_to_goal
+    from uavjax.grids import risk
+    from uavjax.grids.maps import graph_to_goal
     from verify.grid import GridProblem
 
     rng = np.random.default_rng(seed)
@@ -80,8 +80,9 @@ def main(argv=None):
 
     import jax
 
-    from uavjax import grid
-    from uavjax.bayes_grid import OnlineConfig, chapter4, fly
+    from uavjax.grids import maps as grid
+    from uavjax.grids.online import OnlineConfig, fly_online
+    from uavjax.studies.chapter4 import grid_scenario
     from verify.grid import GridProblem
 
     t_ours, t_ref, agree = batched(args.grids)
@@ -101,7 +102,7 @@ def main(argv=None):
     steps, per_step, uncertified = {}, {m: [] for m in args.methods}, 0
     for name in ("easy", "medium", "hard"):
         for m in args.methods:
-            f = fly(chapter4(name), OnlineConfig(method=m))
+            f = fly_online(grid_scenario(name), OnlineConfig(method=m))
             steps.setdefault(name, set()).add(len(f.path) - 1)
             per_step[m].append(1e3 * float(np.mean(f.plan_s)))
             uncertified += f.uncertified

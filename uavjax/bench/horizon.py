@@ -1,7 +1,7 @@
 """Chapter 3: Method 1 (the whole airspace re-planned every step) against Method 2 (the
 fast-dynamic finite horizon), closed loop, on every formation x scenario of the study.
 
-Both methods fly the same missions (`uavjax.chapter3.mission`: three UAVs, two fixed boxes,
+Both methods fly the same missions (`uavjax.studies.chapter3.mission`: three UAVs, two fixed boxes,
 two crossing intruders first seen after take-off, ADS-B noise and dropouts, one Kalman
 filter per intruder) with the same detection; every per-step plan is solved by SCIP,
 repaired and checked exactly (certified: feasible and within the gap of SCIP's bound).
@@ -21,7 +21,7 @@ import tempfile
 
 
 def main(argv=None) -> None:
-    from uavjax.chapter3 import FORMATIONS, SCENARIOS, StudyConfig, run_study
+    from uavjax.studies.chapter3 import FORMATIONS, SCENARIOS, Chapter3Config, run_chapter3
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", help="keep the flights, table and figures here (default: a temporary folder)")
@@ -29,9 +29,9 @@ def main(argv=None) -> None:
     parser.add_argument("--scenarios", nargs="+", type=int, default=list(SCENARIOS))
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    study = StudyConfig(formations=tuple(args.formations), scenarios=tuple(args.scenarios))
+    study = Chapter3Config(formations=tuple(args.formations), scenarios=tuple(args.scenarios))
     out = args.out or tempfile.mkdtemp(prefix="uavjax-horizon-")
-    summary = run_study(study, out, progress=not args.no_progress, plot=True)
+    summary = run_chapter3(study, out, progress=not args.no_progress, plot=True)
     print(f"flights, ch3.json and figures in {out}")
     t = summary["totals"]
     print(f"ratio={t['ratio']:.2f} cost_increase={t.get('cost_increase', float('nan')):.4f} los_count={t['los_count']} "

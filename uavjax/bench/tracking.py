@@ -27,13 +27,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     import jax
-
     import numpy as np
     from filterpy.kalman import KalmanFilter
 
-    from uavjax.adsb import AdsbConfig, sample_reports
-    from uavjax.scenario import ScenarioConfig, sample
-    from uavjax.tracking import TrackerConfig, axis_models, prior_cov, track_batch
+    from uavjax.sim.adsb import AdsbConfig, sample_reports
+    from uavjax.sim.scenario import ScenarioConfig, sample
+    from uavjax.sim.tracking import TrackerConfig, axis_models, prior_cov, track_batch
 
     n, n_int, T = args.scenarios, args.intruders, args.reports
     scen_cfg = ScenarioConfig(horizon=T - 1, n_intruders=(n_int, n_int), n_uavs=(1, 1))

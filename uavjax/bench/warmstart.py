@@ -1,7 +1,7 @@
 """The relaxation as a warm start for the exact verifier.
 
 Instances: `verify.instances.crossing(seed)` (3 UAVs, T = 20, 5 boxes, 1 intruder),
-seeds 0..N-1. The relaxation (`uavjax.relax`, float32, all instances in one vmap) plans
+seeds 0..N-1. The relaxation (`uavjax.plan.relax`, float32, all instances in one vmap) plans
 them; `verify.repair` turns each plan into an exactly feasible one (faces fixed, arrival
 left to a small MILP) and the exact check decides feasibility. Then, per instance, the
 time to PROVEN optimality (gap 0) cold and warm-started with the repaired plan, and the
@@ -36,7 +36,7 @@ def main(argv=None):
     import numpy as np
 
     import verify
-    from uavjax import relax
+    from uavjax.plan import relax
     from verify.instances import crossing
 
     problems = [crossing(seed, n_vehicles=args.vehicles) for seed in range(args.instances)]

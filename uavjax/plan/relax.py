@@ -22,7 +22,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
-from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -30,15 +29,14 @@ import numpy as np
 import optax
 
 import verify
-from verify.constraints import axis_dynamics, formation_steps
+from verify.constraints import formation_steps
+from verify.kinematics import axis_dynamics
 
-from .convert import corner_margin, fuel_weight, intruder_boxes, lookahead_steps, plan_horizon
-from .dynamics import VehicleLimits, discretize, hgon_normals, rollout
-from .planners import Trajectory, steer
-from .tracking import TrackerConfig, axis_models, track
-
-if TYPE_CHECKING:
-    from .pipeline import Setup
+from ..sim.dynamics import Trajectory, VehicleLimits, discretize, hgon_normals, rollout
+from ..sim.setup import Setup, plan_horizon
+from ..sim.tracking import TrackerConfig, axis_models, track
+from .baseline import steer
+from .convert import corner_margin, fuel_weight, intruder_boxes, lookahead_steps
 
 
 @dataclass(frozen=True)

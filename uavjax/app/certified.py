@@ -10,7 +10,6 @@ numpy and verify.
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from pathlib import Path
@@ -20,6 +19,8 @@ import numpy as np
 import verify
 from verify.solving import DECIDED
 
+from ..records import computed_once
+
 
 def bundle_paths(folder: Path, tag: str, indices) -> list[Path]:
     return [folder / f"{tag}-scenario-{i:06d}.bundle.json" for i in indices]
@@ -28,8 +29,8 @@ def bundle_paths(folder: Path, tag: str, indices) -> list[Path]:
 def write_bundles(setup, kept, paths: list[Path]) -> None:
     """The first len(paths) scenarios of `kept` = (scenario, flight, planned), numpy with
     a leading batch axis, as bundle files (problem on the plan grid, relaxed plan)."""
-    from .convert import lookahead_steps, to_problem
-    from .relax import take, to_plan
+    from ..plan.convert import lookahead_steps, to_problem
+    from ..plan.relax import take, to_plan
 
     scenarios, _, planned = kept
     step = setup.planner.step
@@ -64,7 +65,7 @@ def certify_one(problem: verify.Problem, guess: verify.Plan, limits: verify.Limi
     bounds = [r["bound"] for r in runs.values() if r["bound"] is not None]
     bound = max(bounds) if bounds else None
     cost = float(exact.cost) if feasible else None
-    gap = None if cost is None or bound is None else max(cost - bound, 0.0) / abs(cost)
+    gap = None if cost is None else verify.relative_gap(cost, bound)
     infeasible = any(r["status"] == "infeasible" for r in runs.values())
     return {
         "vehicles": len(problem.vehicles),
@@ -89,14 +90,13 @@ def certify_sample(paths: list[Path], limits: verify.Limits, tag: str, progress,
     records = []
     for n, path in enumerate(paths):
         out = path.with_name(path.name.replace(".bundle.json", f".{tag}.result.json"))
-        if resume and out.exists():
-            record = json.loads(out.read_text())
-        else:
+
+        def compute(path=path):
             problem, guess = verify.load_bundle(path)
-            record = {"index": int(path.name.split("-scenario-")[1][:6]), "bundle": path.name,
-                      **certify_one(problem, guess, limits)}
-            verify.write_json_atomic(out, record)
-        records.append(record)
+            return {"index": int(path.name.split("-scenario-")[1][:6]), "bundle": path.name,
+                    **certify_one(problem, guess, limits)}
+
+        records.append(computed_once(out, compute, resume))
         progress(n + 1)
     return records
 

@@ -1,5 +1,5 @@
 """Risk grids (thesis chapter 4): the distance-to-goal field DBVF (4.3) and the Bayesian
-cell weights W = W1 + W2 + W3 + DBVF (4.4-4.24, MODELS §8), for ONE grid; `jax.vmap`
+cell weights W = W1 + W2 + W3 + DBVF (thesis 4.4-4.24), for ONE grid; `jax.vmap`
 batches them over grids.
 
 Grids are (rows, cols) arrays; a cell is (row, col); `free` is True where a UAV may be.
@@ -24,7 +24,7 @@ _WORD = 32
 
 @dataclass(frozen=True)
 class RiskConfig:
-    """The cell-weight model (MODELS §8; every probability is defined in docs/models.md).
+    """The cell-weight model (thesis chapter 4; every probability is defined in docs/models.md).
 
     window: cells, the half-width of the observation window φ (Chebyshev); separation:
     cells, the collision area T around the UAV's reachable cells R; intruder_reach: cells

@@ -153,7 +153,7 @@ def grid(args: list[str]) -> None:
 
     from verify.grid import GridProblem
 
-    from .grid import MapError, plan, read_map, read_scen
+    from ..grids.maps import MapError, plan, read_map, read_scen
 
     def cell(text, name):
         try:
@@ -197,23 +197,6 @@ def grid(args: list[str]) -> None:
     raise SystemExit(1 if failed else 0)
 
 
-def conf_dir() -> str:
-    """The configuration folder: the installed package `uavjax.conf`, or conf/ beside the
-    source tree when run from a checkout without installing."""
-    try:
-        import uavjax.conf as conf
-
-        return str(Path(conf.__file__).parent)
-    except ImportError:
-        return str(Path(__file__).resolve().parents[1] / "conf")
-
-
-def fail(message: str, code: int = 2):
-    """One line of error and a non-zero exit: how `uavjax eval` reports bad input."""
-    print(f"uavjax eval: error: {message}", file=sys.stderr)
-    raise SystemExit(code)
-
-
 def _one_line(e: BaseException) -> str:
     """Hydra's and OmegaConf's multi-line errors as one line: the message, its cause, and
     the options of a config group that was not found."""
@@ -241,7 +224,7 @@ def _precheck(args: list[str]) -> None:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from .config import register
+    from .config import conf_dir, fail, register
 
     register()
     overrides = [a for a in args if not a.startswith(("hydra.", "hydra/", "+hydra", "~hydra"))]
@@ -250,7 +233,7 @@ def _precheck(args: list[str]) -> None:
             cfg = compose(config_name="eval", overrides=overrides)
     except (HydraException, OmegaConfBaseException) as e:
         fail(_one_line(e))
-    from .evaluate_job import build_setup
+    from .eval_job import build_setup
 
     build_setup(cfg)
 
@@ -263,7 +246,8 @@ def main(argv: list[str] | None = None) -> None:
     command, args = argv[0], argv[1:]
     if command == "eval":
         _precheck(args)
-        from .evaluate_job import run_hydra
+        from .config import conf_dir
+        from .eval_job import run_hydra
 
         run_hydra(args, conf_dir())
     elif command == "validate":

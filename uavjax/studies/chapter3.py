@@ -1,4 +1,4 @@
-"""The chapter-3 study: formations flying through fixed obstacles and intruders, Method 1
+"""Thesis chapter 3: formations flying through fixed obstacles and intruders, Method 1
 (the whole airspace every step) against Method 2 (the fast-dynamic finite horizon).
 
 `mission(formation, scenario)`: the thesis gives no coordinates, so the layout is ours
@@ -25,9 +25,10 @@ import numpy as np
 
 import verify
 
-from .horizon import METHODS, Flight, HorizonConfig, Mission, fly_batch
-from .scenario import formation_offsets
-from .smooth import positions, smooth
+from ..plan.horizon import METHODS, HorizonConfig, Mission, MissionFlight, fly_missions
+from ..plan.smoothing import positions, smooth
+from ..records import write_csv
+from ..sim.scenario import formation_offsets
 
 FORMATIONS = ("linear", "triangle", "trapezoid")
 SCENARIOS = (1, 2)
@@ -75,7 +76,7 @@ def mission(formation: str, scenario: int, n_uavs: int = 3, horizon: int = 50, i
 
 
 @dataclass(frozen=True)
-class StudyConfig:
+class Chapter3Config:
     """`horizon.*` of `uavjax eval +experiment=ch3_formations`: the formations, scenarios
     and methods to fly, the team size, the separation minimum that counts a loss of
     separation against the TRUE intruder paths (min_separation m, on the smoothed path),
@@ -113,7 +114,7 @@ def _smoothed(waypoints, dt, a_max):
     return jax.vmap(positions, in_axes=(0, None))(paths, PER_STEP), paths.capped.sum()
 
 
-def flown(mission: Mission, flight: Flight) -> tuple[np.ndarray, int]:
+def flown(mission: Mission, flight: MissionFlight) -> tuple[np.ndarray, int]:
     """The smoothed paths (C, T·PER_STEP + 1, dim) m that the metrics report as flown, and
     how many corners the smoother could not bring within the curvature limit."""
     p = mission.problem
@@ -122,17 +123,14 @@ def flown(mission: Mission, flight: Flight) -> tuple[np.ndarray, int]:
     return np.asarray(path), int(capped)
 
 
-def score(mission: Mission, flight: Flight, min_separation: float) -> dict:
+def score(mission: Mission, flight: MissionFlight, min_separation: float) -> dict:
     """One flight's row: cost (Σ arrival + fuel weight · Σ|f|, 3.1-3.2), arrival per UAV,
     the closest approach to every TRUE intruder path and between UAVs on the smoothed path,
     losses of separation (UAV-intruder pairs closer than `min_separation`), compute."""
     p = mission.problem
     dim, T = p.dim, p.horizon
     pos = flight.states[:, :, :dim]
-    arrival = []
-    for c, v in enumerate(p.vehicles):
-        away = np.nonzero(np.max(np.abs(pos[c] - v.goal), axis=1) > v.goal_tolerance)[0]
-        arrival.append(-1 if len(away) and away[-1] == T else int(away[-1] + 1) if len(away) else 0)
+    arrival = [int(a) for a in verify.arrival_steps(p, flight.states)]
     fuel = float(np.abs(flight.controls).sum())
     path, capped = flown(mission, flight)
     s = np.arange(T * PER_STEP + 1) / PER_STEP
@@ -155,7 +153,7 @@ def score(mission: Mission, flight: Flight, min_separation: float) -> dict:
     }
 
 
-def run_study(study: StudyConfig, out_dir, seed: int = 0, progress: bool = True, plot: bool = True) -> dict:
+def run_chapter3(study: Chapter3Config, out_dir, seed: int = 0, progress: bool = True, plot: bool = True) -> dict:
     """Fly every formation x scenario x method; one JSON per flight in flights/ (a rerun
     reuses them), `ch3.csv`, `ch3.json` (the side-by-side table), the figures."""
     from rich.progress import Progress
@@ -178,25 +176,23 @@ def run_study(study: StudyConfig, out_dir, seed: int = 0, progress: bool = True,
             groups = [todo] if cfg.planner == "relax" and todo else [[one] for one in todo]
             for group in groups:
                 bar.update(task, description=f"chapter-3 flights: {', '.join(g.name for g in group)} {m}")
-                for one, flight in zip(group, fly_batch(group, cfg, [seed] * len(group))):
+                for one, flight in zip(group, fly_missions(group, cfg, [seed] * len(group))):
                     saved[one.name, m] = {"row": score(one, flight, study.min_separation), "flight": flight.to_dict()}
                     verify.write_json_atomic(out_dir / "flights" / f"{one.name}-{m}.json", saved[one.name, m])
                     bar.advance(task)
     rows = [saved[one.name, m]["row"] for one, m in jobs]
-    flights = {(one.name, m): (one, Flight.from_dict(saved[one.name, m]["flight"])) for one, m in jobs}
+    flights = {(one.name, m): (one, MissionFlight.from_dict(saved[one.name, m]["flight"])) for one, m in jobs}
     table = _table(study, rows)
-    _write_csv(out_dir / "ch3.csv", rows)
+    write_csv(out_dir / "ch3.csv", rows)
     summary = {"study": dataclasses.asdict(study), "seed": seed, "table": table, "totals": _totals(rows)}
     verify.write_json_atomic(out_dir / "ch3.json", summary)
     _print(table, summary["totals"])
     if plot:
-        from .plots import horizon_figures
-
         horizon_figures(out_dir, study, flights)
     return summary
 
 
-def _table(study: StudyConfig, rows: list[dict]) -> list[dict]:
+def _table(study: Chapter3Config, rows: list[dict]) -> list[dict]:
     table = []
     for f in study.formations:
         for k in study.scenarios:
@@ -233,17 +229,6 @@ def _totals(rows: list[dict]) -> dict:
     return out
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows({k: json.dumps(v) if isinstance(v, list) else v for k, v in r.items()} for r in rows)
-    verify.write_atomic(path, lambda f: f.write(buf.getvalue().encode()))
-
-
 def _print(table: list[dict], totals: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -265,3 +250,62 @@ def _print(table: list[dict], totals: dict) -> None:
                   str((g("uncertified_fixed") or 0) + (g("uncertified_dynamic") or 0)))
     Console().print(t)
     Console().print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in totals.items()))
+
+
+def horizon_figures(out_dir: Path, study, flights: dict) -> None:
+    """The chapter-3 figures: per mission, the smoothed paths of Method 2 (a) and Method 1
+    (b) with the fixed boxes and the TRUE intruder paths, positions marked every 10 s (like
+    Figs 3-4, 3-5, 3-7, 3-8, 3-10, 3-11); per formation, the planning time per step of both
+    methods (like Figs 3-6, 3-9, 3-12)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    titles = {"dynamic": "(a) Method 2: fast-dynamic finite horizon", "fixed": "(b) Method 1: fixed horizon"}
+    for f in study.formations:
+        for k in study.scenarios:
+            name = f"{f}-s{k}"
+            runs = [(m, flights[name, m]) for m in study.methods if (name, m) in flights]
+            fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4.6), squeeze=False)
+            for ax, (m, (mission, flight)) in zip(axes[0], runs):
+                p = mission.problem
+                for b in p.static_boxes:
+                    ax.add_patch(Rectangle(b.lo[:2], *(b.hi[:2] - b.lo[:2]), color="0.6", alpha=0.7))
+                for track in mission.intruders:
+                    ax.plot(track[:, 0], track[:, 1], "--", color="tab:red", lw=1)
+                    ax.plot(track[::10, 0], track[::10, 1], "^", color="tab:red", ms=4)
+                path, _ = flown(mission, flight)
+                for c, v in enumerate(p.vehicles):
+                    ax.plot(path[c, :, 0], path[c, :, 1], color=f"C{c}", lw=1.4)
+                    ax.plot(path[c, :: 10 * PER_STEP, 0], path[c, :: 10 * PER_STEP, 1], "o", color=f"C{c}", ms=3)
+                    ax.plot(*v.goal[:2], "x", color=f"C{c}")
+                active = [t for t, h in enumerate(flight.horizon) if h]
+                if active:
+                    lead = flight.states[0, active, :2]
+                    ax.plot(lead[:, 0], lead[:, 1], "s", mfc="none", color="k", ms=6, label="finite horizon formed")
+                    ax.legend(fontsize=7, loc="lower right")
+                ax.set_xlim(p.position_min[0], p.position_max[0])
+                ax.set_ylim(p.position_min[1], p.position_max[1])
+                ax.set_aspect("equal")
+                ax.set_title(f"{name}: {titles[m]}", fontsize=9)
+                ax.set_xlabel("east (m)")
+                ax.set_ylabel("north (m)")
+            fig.tight_layout()
+            fig.savefig(Path(out_dir) / f"ch3-{name}.png", dpi=110)
+            plt.close(fig)
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        for k in study.scenarios:
+            for m in study.methods:
+                if (f"{f}-s{k}", m) in flights:
+                    flight = flights[f"{f}-s{k}", m][1]
+                    ax.plot(np.arange(len(flight.plan_s)), flight.plan_s, "-o" if m == "dynamic" else "-", ms=3,
+                            label=f"{'Method 2' if m == 'dynamic' else 'Method 1'}, scenario {k}")
+        ax.set_xlabel("step")
+        ax.set_ylabel("planning time (s)")
+        ax.set_title(f"{f} formation: planning time per step")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(Path(out_dir) / f"ch3-time-{f}.png", dpi=110)
+        plt.close(fig)

@@ -1,6 +1,6 @@
 """Safety metrics: fly a plan against the TRUE intruder tracks and score it.
 
-Separation standards (MODELS §10): NMAC is 500 ft horizontally and 100 ft vertically
+Separation standards (docs/models.md, "Safety metrics"): NMAC is 500 ft horizontally and 100 ft vertically
 at the same time; loss of DAA well clear follows DO-365 Phase I (DAIDALUS' WCV_TAUMOD
 with DMOD = HMD* = 4,000 ft, h* = 450 ft, modified tau* = 35 s, TCOA = 0). Counts are
 EVENTS: the steps at which a (UAV, intruder) pair enters the condition. In 2-D every
@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from .dynamics import safe_norm, signed_box_distance
-from .planners import Trajectory
+from .dynamics import Trajectory, safe_norm, signed_box_distance
 from .scenario import Scenario, ScenarioConfig
 from .tracking import AxisModel, Track, lookahead_position
 
@@ -57,8 +56,10 @@ class Metrics:
     from each UAV to each intruder over the flight; min_horizontal_uav / min_vertical_uav:
     (..., C, C) m between UAVs; box_distance: (..., C, B) m smallest signed distance to
     each static box (< 0: inside); popup_distance: (..., C, P) m, the same after reveal;
-    nmac: (...,) events; well_clear_loss: (...,) events; arrival_step: (..., C) first
-    step within the goal tolerance, -1 if never; path_length: (..., C) m;
+    nmac: (...,) events; well_clear_loss: (...,) events; reached_goal_step: (..., C) the
+    first step within the goal tolerance as a Euclidean radius, -1 if never (a metric of
+    the flight: not the MILP's arrival step, which holds a per-axis window until T);
+    path_length: (..., C) m;
     fuel: (..., C) N s (Σ|f|₁ dt); track_rmse: (..., 2) m, RMSE of the position predicted
     at the two look-aheads (NaN when no established track has a look-ahead in the horizon).
     """
@@ -71,7 +72,7 @@ class Metrics:
     popup_distance: jax.Array
     nmac: jax.Array
     well_clear_loss: jax.Array
-    arrival_step: jax.Array
+    reached_goal_step: jax.Array
     path_length: jax.Array
     fuel: jax.Array
     track_rmse: jax.Array
@@ -184,7 +185,7 @@ def evaluate(
         popup_distance=pop,
         nmac=n_nmac,
         well_clear_loss=n_wcv,
-        arrival_step=arrival,
+        reached_goal_step=arrival,
         path_length=jnp.where(scenario.uav_active, length, 0.0),
         fuel=jnp.where(scenario.uav_active, fuel, 0.0),
         track_rmse=jnp.stack([rmse(x) for x in safety.lookahead]),

@@ -11,20 +11,23 @@ schema puts every group in struct mode.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import typing
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, List
+from pathlib import Path
+from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from .adsb import AdsbConfig
-from . import bayes_grid, chapter3
-from .evaluate import SafetyConfig
-from .planners import PlannerConfig
-from .scenario import ScenarioConfig
-from .tracking import TrackerConfig
+from ..sim.adsb import AdsbConfig
+from ..sim.safety import SafetyConfig
+from ..sim.scenario import ScenarioConfig
+from ..sim.setup import PlannerConfig
+from ..sim.tracking import TrackerConfig
+from ..studies.chapter3 import Chapter3Config
+from ..studies.chapter4 import Chapter4Config
 
 
 def _is_tuple(tp) -> bool:
@@ -109,8 +112,9 @@ class EvalSchema:
     tracking: Any = MISSING
     safety: Any = MISSING
     verify: VerifySchema = field(default_factory=VerifySchema)
-    grid: Any = field(default_factory=lambda: schema(bayes_grid.StudyConfig)())  # planner=bayes_grid (+experiment=ch4)
-    horizon: Any = field(default_factory=lambda: schema(chapter3.StudyConfig)())  # planner=horizon (+experiment=ch3_formations)
+    study: Optional[str] = None  # +experiment=NAME sets it: run studies.STUDIES[NAME] instead of the batch
+    grid: Any = field(default_factory=lambda: schema(Chapter4Config)())  # the settings of study ch4
+    horizon: Any = field(default_factory=lambda: schema(Chapter3Config)())  # the settings of study ch3_formations
 
 
 GROUPS = {
@@ -128,3 +132,20 @@ def register() -> None:
     cs.store(name="eval_schema", node=EvalSchema)
     for group, cls in GROUPS.items():
         cs.store(group=group, name=f"{group}_schema", node=schema(cls))
+
+
+def conf_dir() -> str:
+    """The configuration folder: the installed package `uavjax.conf`, or conf/ beside the
+    source tree when run from a checkout without installing."""
+    try:
+        import uavjax.conf as conf
+
+        return str(Path(conf.__file__).parent)
+    except ImportError:
+        return str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def fail(message: str, code: int = 2):
+    """One line of error and a non-zero exit: how `uavjax eval` reports bad input."""
+    print(f"uavjax eval: error: {message}", file=sys.stderr)
+    raise SystemExit(code)

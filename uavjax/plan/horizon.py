@@ -1,5 +1,4 @@
-"""The fast-dynamic finite horizon and the receding-horizon loop (thesis 3.2.1-3.2.2, 3.3.1;
-MODELS §5-6).
+"""The fast-dynamic finite horizon and the receding-horizon loop (thesis 3.2.1-3.2.2, 3.3.1).
 
 A team of UAVs flies its predefined path: the verifier's optimal plan of the whole flight
 against what is known before take-off (static boxes, the formation, intruders then in
@@ -34,10 +33,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 import verify
-from verify.constraints import axis_dynamics
+from verify.kinematics import axis_dynamics
+
+from ..sim import kalman
 
 METHODS = ("dynamic", "fixed")
 PLANNERS = ("scip", "relax")
@@ -45,11 +45,11 @@ PLANNERS = ("scip", "relax")
 
 @dataclass(frozen=True)
 class HorizonConfig:
-    """Settings of the receding-horizon loop (`horizon.loop.*`; thesis values, MODELS §5).
+    """Settings of the receding-horizon loop (`horizon.loop.*`; the thesis's values, §3.2).
 
     method: "dynamic" (Method 2) or "fixed" (Method 1); planner: "scip" (the verifier's
     MILP, warm-started from the previous plan) or "relax" (the JAX relaxation, batched over
-    the missions of `fly_batch`, `relax_iterations` Adam steps from `relax_restarts`
+    the missions of `fly_missions`, `relax_iterations` Adam steps from `relax_restarts`
     starts, made exact by `verify.repair`); threat_radius m: the threat area
     (3.3) and the separation part of an intruder's box (half-size threat_radius + 2σ);
     adsb_range m: intruders farther from every UAV are not received; lookahead s: how far
@@ -205,30 +205,18 @@ class Mission:
             raise ValueError("mission.intruders: must be finite")
 
 
-def _filter(cfg: HorizonConfig, dt: float, dim: int, position, velocity) -> KalmanFilter:
+def _filter(cfg: HorizonConfig, dt: float, dim: int, position, velocity):
     """Constant-velocity Kalman filter on [p, v] measuring both (ADS-B), from a first report."""
-    kf = KalmanFilter(dim_x=2 * dim, dim_z=2 * dim)
-    eye = np.eye(dim)
-    kf.F = np.block([[eye, dt * eye], [0 * eye, eye]])
-    kf.H = np.eye(2 * dim)
-    q = cfg.process_noise
-    kf.Q = np.block([[dt**3 / 3 * q * eye, dt**2 / 2 * q * eye], [dt**2 / 2 * q * eye, dt * q * eye]])
-    kf.R = np.diag([cfg.report_sigma**2] * dim + [cfg.report_vel_sigma**2] * dim)
-    kf.x = np.concatenate([position, velocity]).astype(float)
-    kf.P = kf.R.copy()
-    return kf
+    R = np.diag([cfg.report_sigma**2] * dim + [cfg.report_vel_sigma**2] * dim)
+    return kalman.constant_velocity(np.concatenate([position, velocity]), R, dt,
+                                    kalman.white_acceleration(dim, dt, cfg.process_noise), R, measure_velocity=True)
 
 
-def _prediction(kf: KalmanFilter, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _prediction(kf, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(steps+1, dim) predicted mean positions and position σ from now on, and the velocity."""
     dim = kf.dim_x // 2
-    x, P = kf.x.copy(), kf.P.copy()
-    means, sigmas = [], []
-    for _ in range(steps + 1):
-        means.append(x[:dim].copy())
-        sigmas.append(np.sqrt(np.diag(P)[:dim]))
-        x, P = kf.F @ x, kf.F @ P @ kf.F.T + kf.Q
-    return np.array(means), np.array(sigmas), kf.x[dim:].copy()
+    means, covs = kalman.forecast(kf, steps)
+    return means[:, :dim], np.sqrt(np.diagonal(covs, axis1=1, axis2=2)[:, :dim]), kf.x[dim:].copy()
 
 
 # ---------------------------------------------------------------- one flight
@@ -237,7 +225,7 @@ _MAYBE_NAN = ("edge", "gap", "t_collision")
 
 
 @dataclass
-class Flight:
+class MissionFlight:
     """What one closed-loop flight did (numpy; JSON via `to_dict`).
 
     states: (C, T+1, 2·dim) [p m, v m/s] flown; controls: (C, T, dim) N; per step t (T):
@@ -271,7 +259,7 @@ class Flight:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict) -> Flight:
+    def from_dict(cls, d: dict) -> MissionFlight:
         d = dict(d)
         d["states"], d["controls"] = np.asarray(d["states"], float), np.asarray(d["controls"], float)
         for k in _MAYBE_NAN:
@@ -306,7 +294,7 @@ def _shifted(plan: verify.Plan | None, by: int, horizon: int) -> verify.Plan | N
 
 
 @dataclass(frozen=True)
-class _Made:
+class MadePlan:
     """One plan made: the plan to fly (None: none could be made, see `reason`), the
     planning time s, whether it is certified, and its proven gap (nan: no bound)."""
 
@@ -317,7 +305,7 @@ class _Made:
     reason: str = ""
 
 
-def make_plan(cfg: HorizonConfig, problem: verify.Problem, start: verify.Plan | None) -> _Made:
+def make_plan(cfg: HorizonConfig, problem: verify.Problem, start: verify.Plan | None) -> MadePlan:
     """Solve one plan with SCIP, repair it and certify it. `seconds` counts building,
     solving and repairing (what a planner must do to fly); the exact check that certifies
     it (exactly feasible, and (cost - bound) <= `cfg.gap` · max(|cost|, 1) for SCIP's bound)
@@ -326,7 +314,7 @@ def make_plan(cfg: HorizonConfig, problem: verify.Problem, start: verify.Plan | 
     try:
         milp = verify.build(problem)
     except verify.ContractError as e:  # e.g. a UAV already inside a predicted box
-        return _Made(None, time.perf_counter() - t0, False, math.nan, str(e))
+        return MadePlan(None, time.perf_counter() - t0, False, math.nan, str(e))
     # SCIP stops at half the certifying gap: the repair's margin raises the cost a little past
     # SCIP's own (with SCIP stopping at the gap itself, one plan of the study came to 1.0024e-4)
     limits = verify.Limits(time_limit=cfg.time_limit, gap=cfg.gap / 2)
@@ -340,26 +328,25 @@ def make_plan(cfg: HorizonConfig, problem: verify.Problem, start: verify.Plan | 
         plan, reason = verify.repair(problem, solution.plan, margin)
     seconds = time.perf_counter() - t0
     if plan is None:
-        return _Made(None, seconds, False, math.nan, reason)
+        return MadePlan(None, seconds, False, math.nan, reason)
     feasibility = verify.check(problem, plan)
     gap = math.nan
     if feasibility.feasible and solution.bound is not None:
-        # relative, except below one step of arrival (every UAV holds its goal, only hover
-        # fuel is left): there the repair's 1e-3 m margin alone moves the cost by ~1e-5
-        cost = float(feasibility.cost)
-        gap = max(cost - solution.bound, 0.0) / max(abs(cost), 1.0)
+        gap = verify.relative_gap(feasibility.cost, solution.bound)
     certified = feasibility.feasible and gap <= cfg.gap + 1e-9
     reason = "" if feasibility.feasible else f"repaired plan breaks {feasibility.violations[0].describe()}"
-    return _Made(plan if feasibility.feasible else None, seconds, certified, gap, reason)
+    return MadePlan(plan if feasibility.feasible else None, seconds, certified, gap, reason)
 
 
-def make_plans(cfg: HorizonConfig, problems: list, starts: list, seed: int = 0) -> list[_Made]:
-    """Plans for several problems at once, by `cfg.planner`."""
+def make_plans(cfg: HorizonConfig, problems: list, starts: list, seed: int = 0, warmed: set | None = None
+               ) -> list[MadePlan]:
+    """Plans for several problems at once, by `cfg.planner`. warmed: the relaxation shapes
+    already compiled in this run (compiling is not planning time); filled in as it goes."""
     if not problems:
         return []
     if cfg.planner == "scip":
         return [make_plan(cfg, p, s) for p, s in zip(problems, starts, strict=True)]
-    return _relaxed(cfg, problems, seed)
+    return _relaxed(cfg, problems, seed, set() if warmed is None else warmed)
 
 
 def _extend(problem: verify.Problem, horizon: int) -> verify.Problem:
@@ -377,10 +364,7 @@ def _extend(problem: verify.Problem, horizon: int) -> verify.Problem:
     return dataclasses.replace(problem, horizon=horizon, moving_boxes=moving)
 
 
-_COMPILED: set = set()  # relaxation shapes already compiled (compiling is not planning time)
-
-
-def _relaxed(cfg: HorizonConfig, problems: list, seed: int) -> list[_Made]:
+def _relaxed(cfg: HorizonConfig, problems: list, seed: int, warmed: set) -> list[MadePlan]:
     """One batched relaxation of every problem (padded to one shape: horizons rounded up to
     multiples of 20 steps, the batch to a power of two), each plan then repaired into an exactly
     feasible one. Each plan's `seconds` is its share of the batch plus its repair; no plan
@@ -396,14 +380,14 @@ def _relaxed(cfg: HorizonConfig, problems: list, seed: int) -> list[_Made]:
     rcfg = relax.config_for(padded[0], iterations=cfg.relax_iterations, restarts=cfg.relax_restarts)
     for i, p in enumerate(padded[1:], 1):
         if relax.config_for(p, iterations=cfg.relax_iterations, restarts=cfg.relax_restarts) != rcfg:
-            raise ValueError(f"fly_batch: mission {i} has another vehicle type or dt; batch missions alike")
+            raise ValueError(f"fly_missions: mission {i} has another vehicle type or dt; batch missions alike")
     instances = [relax.from_problem(p, *counts) for p in padded]
     size = 1 << (len(instances) - 1).bit_length()
     batch = relax.stack(instances + instances[:1] * (size - len(instances)))
     key = jax.random.key(seed)
-    if (rcfg, size, counts) not in _COMPILED:
+    if (rcfg, size, counts) not in warmed:
         jax.block_until_ready(relax.relax_batch(rcfg, batch, key))
-        _COMPILED.add((rcfg, size, counts))
+        warmed.add((rcfg, size, counts))
     t0 = time.perf_counter()
     out = jax.block_until_ready(relax.relax_batch(rcfg, batch, key))
     share = (time.perf_counter() - t0) / len(problems)
@@ -415,7 +399,7 @@ def _relaxed(cfg: HorizonConfig, problems: list, seed: int) -> list[_Made]:
         seconds = share + time.perf_counter() - t1
         if plan is not None and not verify.check(p, plan).feasible:
             plan, reason = None, "the repaired relaxation is not exactly feasible"
-        made.append(_Made(plan, seconds, False, math.nan, reason))
+        made.append(MadePlan(plan, seconds, False, math.nan, reason))
     return made
 
 
@@ -423,30 +407,20 @@ def _lookahead_steps(cfg: HorizonConfig, problem: verify.Problem) -> int:
     return max(round(cfg.lookahead / problem.dt), 1)
 
 
-class _Loop:
-    """One mission's closed loop, one step at a time: `request` senses and says what to
-    plan (or None), `advance` flies the step. `fly_batch` steps many of them in lockstep."""
+class _Sensor:
+    """ADS-B and one Kalman filter per intruder: the loop's only randomness and the only
+    objects that change (filterpy filters update in place)."""
 
     def __init__(self, mission: Mission, cfg: HorizonConfig, seed: int):
-        p = mission.problem
         self.mission, self.cfg, self.rng = mission, cfg, np.random.default_rng(seed)
-        self.K = _lookahead_steps(cfg, p)
-        self.v_total = max(math.hypot(v.v_max, v.vz_max if p.dim == 3 else 0.0) for v in p.vehicles)
-        states = np.zeros((len(p.vehicles), p.horizon + 1, 2 * p.dim))
-        states[:, 0] = [v.initial_state for v in p.vehicles]
-        self.flight = Flight(cfg.method, states, np.zeros((len(p.vehicles), p.horizon, p.dim)))
-        self.filters: list[KalmanFilter | None] = [None] * len(mission.intruders)
-        self.plan, self.plan_t0 = None, 0  # the plan being flown; its step k is the flight's step plan_t0 + k
-        self.nominal = None  # the predefined path: the take-off plan's positions, (C, T+1, dim) m
-        self.in_horizon, self.released_until, self.whole = False, 0, False
-        self.edge, self.clear = math.nan, 0  # the cube's edge m; steps of the horizon without a collision
-        self.retry_whole = False  # a whole-flight plan failed: ask again at the next step
+        self.filters: list = [None] * len(mission.intruders)
 
-    def _report(self, t: int) -> list:
-        """ADS-B (a report with probability 1 - dropout while in range) into the filters;
-        each intruder's prediction over the look-ahead, None while never received."""
+    def report(self, t: int, now: np.ndarray) -> list:
+        """Step t's reports (one with probability 1 - dropout while an intruder is within
+        ADS-B range of a UAV at `now` (C, 2·dim)) into the filters; each intruder's
+        prediction over the look-ahead, None while never received."""
         cfg, p = self.cfg, self.mission.problem
-        dim, T, now = p.dim, p.horizon, self.flight.states[:, t]
+        dim, T = p.dim, p.horizon
         for i, truth in enumerate(self.mission.intruders):
             if self.filters[i] is not None:
                 self.filters[i].predict()
@@ -460,73 +434,122 @@ class _Loop:
                     self.filters[i] = _filter(cfg, p.dt, dim, z[:dim], z[dim:])
                 else:
                     self.filters[i].update(z)
-        return [None if kf is None else _prediction(kf, self.K) for kf in self.filters]
+        steps = _lookahead_steps(cfg, p)
+        return [None if kf is None else _prediction(kf, steps) for kf in self.filters]
+
+
+@dataclass(frozen=True)
+class LoopState:
+    """What one mission's loop has decided so far (advanced by `decide` and `adopt`).
+
+    plan: the plan being flown, its step k the flight's step plan_t0 + k; nominal: the
+    predefined path, the take-off plan's positions (C, T+1, dim) m; in_horizon: Method 2's
+    finite horizon is formed; whole: this step re-plans the whole remaining flight;
+    released_until: the step by which a released formation is restored; edge m: the cube's
+    edge; clear: steps of the horizon without a predicted collision; retry_whole: a
+    whole-flight plan failed, ask again at the next step."""
+
+    plan: verify.Plan | None = None
+    plan_t0: int = 0
+    nominal: np.ndarray | None = None
+    in_horizon: bool = False
+    whole: bool = False
+    released_until: int = 0
+    edge: float = math.nan
+    clear: int = 0
+    retry_whole: bool = False
+
+
+def decide(cfg: HorizonConfig, mission: Mission, state: LoopState, t: int, sensed) -> LoopState:
+    """The next state after step t's sensing (`_sense`: (edge, t_collision) or None): the
+    horizon forms on a predicted collision inside the cube and ends after `clear_steps`
+    steps without one; the whole flight is re-planned at take-off, when the horizon ends,
+    every step with Method 1, and after a failed whole-flight plan."""
+    danger = sensed is not None
+    released_until = t + cfg.rejoin_steps if danger and not mission.hold_formation else state.released_until
+    edge, clear = (sensed[0], 0) if danger else (state.edge, state.clear + state.in_horizon)
+    ending = state.in_horizon and clear >= cfg.clear_steps
+    whole = cfg.method == "fixed" or state.plan is None or ending or state.retry_whole
+    in_horizon = cfg.method == "dynamic" and state.plan is not None and (danger or state.in_horizon) and not ending
+    return dataclasses.replace(state, released_until=released_until, edge=edge, clear=clear, whole=whole,
+                               in_horizon=in_horizon)
+
+
+def adopt(state: LoopState, t: int, made: MadePlan | None, dim: int) -> LoopState:
+    """The state after step t's plan (None: none was asked for): a plan made is flown from
+    now on, and the first one is the predefined path."""
+    if made is None:
+        return state
+    state = dataclasses.replace(state, retry_whole=state.whole and made.plan is None)
+    if made.plan is None:
+        return state
+    nominal = made.plan.states[:, :, :dim] if state.nominal is None else state.nominal
+    return dataclasses.replace(state, plan=made.plan, plan_t0=t, nominal=nominal)
+
+
+class _Loop:
+    """One mission's closed loop, one step at a time: `request` senses and says what to
+    plan (or None), `advance` flies the step; the flight record grows by a step each."""
+
+    def __init__(self, mission: Mission, cfg: HorizonConfig, seed: int):
+        p = mission.problem
+        self.mission, self.cfg, self.sensor, self.state = mission, cfg, _Sensor(mission, cfg, seed), LoopState()
+        self.v_total = max(math.hypot(v.v_max, v.vz_max if p.dim == 3 else 0.0) for v in p.vehicles)
+        states = np.zeros((len(p.vehicles), p.horizon + 1, 2 * p.dim))
+        states[:, 0] = [v.initial_state for v in p.vehicles]
+        self.flight = MissionFlight(cfg.method, states, np.zeros((len(p.vehicles), p.horizon, p.dim)))
 
     def request(self, t: int) -> tuple[verify.Problem | None, verify.Plan | None]:
         """Step t's problem to plan (None: fly on) and its warm start."""
         cfg, mission, f = self.cfg, self.mission, self.flight
         p, now = mission.problem, f.states[:, t]
-        predictions = self._report(t)
-        sensed = _sense(cfg, p, t, now, self.nominal, predictions, self.v_total)
-        danger = sensed is not None
-        if danger and not mission.hold_formation:
-            self.released_until = t + cfg.rejoin_steps
-        if danger:
-            self.edge, self.clear = sensed[0], 0
-        elif self.in_horizon:
-            self.clear += 1
+        predictions = self.sensor.report(t, now)
+        sensed = _sense(cfg, p, t, now, self.state.nominal, predictions, self.v_total)
+        s = self.state = decide(cfg, mission, self.state, t, sensed)
         problem = None
-        ending = self.in_horizon and self.clear >= cfg.clear_steps
-        self.whole = cfg.method == "fixed" or self.plan is None or ending or self.retry_whole
-        self.in_horizon = cfg.method == "dynamic" and self.plan is not None and (danger or self.in_horizon) and not ending
-        if self.whole:
-            problem = _whole(cfg, mission, t, now, predictions, danger, self.released_until)
-        elif self.in_horizon:
-            problem = _local(cfg, mission, t, now, self.nominal, predictions, self.edge)
-        f.horizon.append(self.in_horizon)
-        f.released.append(p.formation is not None and not mission.hold_formation and t < self.released_until)
-        f.edge.append(self.edge if self.in_horizon else math.nan)
-        f.t_collision.append(sensed[1] if danger else math.nan)
-        start = None if problem is None else _shifted(self.plan, t - self.plan_t0, problem.horizon)
+        if s.whole:
+            problem = _whole(cfg, mission, t, now, predictions, sensed is not None, s.released_until)
+        elif s.in_horizon:
+            problem = _local(cfg, mission, t, now, s.nominal, predictions, s.edge)
+        f.horizon.append(s.in_horizon)
+        f.released.append(p.formation is not None and not mission.hold_formation and t < s.released_until)
+        f.edge.append(s.edge if s.in_horizon else math.nan)
+        f.t_collision.append(sensed[1] if sensed is not None else math.nan)
+        start = None if problem is None else _shifted(s.plan, t - s.plan_t0, problem.horizon)
         return problem, start
 
-    def advance(self, t: int, made: _Made | None) -> None:
+    def advance(self, t: int, made: MadePlan | None) -> None:
         """Record step t's plan (None: none was asked for) and fly one step."""
         f = self.flight
         f.planned.append(made is not None)
         f.plan_s.append(0.0 if made is None else made.seconds)
         f.certified.append(None if made is None else made.certified)
         f.gap.append(math.nan if made is None else made.gap)
-        if made is not None:
-            self.retry_whole = self.whole and made.plan is None
-        if made is not None and made.plan is not None:
-            self.plan, self.plan_t0 = made.plan, t
-            if self.nominal is None:  # the take-off plan is the predefined path danger is judged by
-                self.nominal = made.plan.states[:, :, : self.mission.problem.dim]
-        elif made is not None:
+        if made is not None and made.plan is None:
             f.failures.append(f"step {t}: {made.reason}")
-        k = t - self.plan_t0
-        plan = self.plan
-        f.controls[:, t] = plan.controls[:, k] if plan is not None and k < plan.controls.shape[1] else 0.0
+        s = self.state = adopt(self.state, t, made, self.mission.problem.dim)
+        k = t - s.plan_t0
+        f.controls[:, t] = s.plan.controls[:, k] if s.plan is not None and k < s.plan.controls.shape[1] else 0.0
         f.states[:, t + 1] = _step(self.mission.problem, f.states[:, t], f.controls[:, t])
 
 
-def fly(mission: Mission, cfg: HorizonConfig, seed: int = 0) -> Flight:
+def fly_mission(mission: Mission, cfg: HorizonConfig, seed: int = 0) -> MissionFlight:
     """Fly `mission` closed-loop with `cfg.method` and `cfg.planner` (module docstring)."""
-    return fly_batch([mission], cfg, [seed])[0]
+    return fly_missions([mission], cfg, [seed])[0]
 
 
-def fly_batch(missions: list[Mission], cfg: HorizonConfig, seeds=None) -> list[Flight]:
+def fly_missions(missions: list[Mission], cfg: HorizonConfig, seeds=None) -> list[MissionFlight]:
     """Fly every mission closed-loop, all in lockstep: each step's plans are made together
     (with `planner="relax"` in one batched relaxation; with "scip" one after another).
     Mission i is seeded by seeds[i] (default i), so a flight does not depend on its batch."""
     seeds = list(range(len(missions))) if seeds is None else list(seeds)
     loops = [_Loop(m, cfg, s) for m, s in zip(missions, seeds, strict=True)]
+    warmed = set()
     for t in range(max(m.problem.horizon for m in missions)):
         active = [lp for lp in loops if t < lp.mission.problem.horizon]
         asked = [(lp, *lp.request(t)) for lp in active]
         todo = [(lp, problem, start) for lp, problem, start in asked if problem is not None]
-        made = make_plans(cfg, [problem for _, problem, _ in todo], [start for _, _, start in todo], seed=t)
+        made = make_plans(cfg, [problem for _, problem, _ in todo], [start for _, _, start in todo], t, warmed)
         by_loop = {id(lp): m for (lp, _, _), m in zip(todo, made)}
         for lp in active:
             lp.advance(t, by_loop.get(id(lp)))

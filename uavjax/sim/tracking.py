@@ -1,4 +1,4 @@
-"""Batched linear Kalman filter for intruder tracking (thesis 3.2.1, MODELS §4).
+"""Batched linear Kalman filter for intruder tracking (thesis 3.2.1).
 
 Constant-velocity (CV) and constant-acceleration (CA) models in 2-D and 3-D. Process
 noise is white acceleration (CV) or white jerk (CA) of spectral density q, independent
@@ -314,7 +314,7 @@ def track_batch(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_c
 
 
 def predict(model: AxisModel, mean, cov, n_steps: int):
-    """Prediction over a horizon (the sigma that inflates intruder boxes, MODELS §2).
+    """Prediction over a horizon (the sigma that inflates intruder boxes, thesis 3.34).
 
     mean (d, k), cov (d, k, k) -> means (n_steps+1, d, k), covs (n_steps+1, d, k, k),
     index 0 being the input itself.

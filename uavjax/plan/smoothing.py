@@ -1,4 +1,4 @@
-"""The path smoother (thesis 3.2.9, MODELS §7): a C1 cubic Bézier arc at every interior
+"""The path smoother (thesis 3.2.9): a C1 cubic Bézier arc at every interior
 waypoint, straight lines between the arcs.
 
 At waypoint W with unit vectors u1 (towards the previous waypoint) and u2 (towards the
@@ -7,7 +7,7 @@ P3 = W + d u2: it leaves the incoming line at P0 and joins the outgoing one at P
 both lines (C1). The arc is W + d·S(u) for a shape S fixed by u1, u2, so its curvature is
 κ_S(u) / d: the smallest d that meets the turn limit κ_max = a_max / v² (v: the speed on
 the two segments) is max κ_S / κ_max, which keeps the smoothed path closest to the
-verified waypoints. (MODELS says "shrink d until the curvature meets the limit": the
+verified waypoints. (The usual reading, "shrink d until the curvature meets the limit": the
 curvature only falls as d grows, so we take that smallest admissible d.) d is capped at
 half of each adjacent segment so arcs never overlap; a corner whose cap binds is reported
 (`capped`): there the limit cannot be met by this smoother.

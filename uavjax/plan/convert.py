@@ -1,27 +1,25 @@
 """From the JAX side to the verifier's contract: one scenario of a batch as a
-`verify.Problem`, one flight as a `verify.Plan` (DESIGN.md: uavjax imports verify for this)."""
+`verify.Problem`, one flight as a `verify.Plan` (uavjax imports verify for this, and to ask
+for certificates), and the plan grid both sides share (step, horizon, ε, corner margin)."""
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
 import verify
 
-from .evaluate import SafetyConfig
-from .planners import Trajectory
-from .scenario import Scenario, ScenarioConfig
-from .tracking import AxisModel, Track, position_sigma, predict
-
-if TYPE_CHECKING:
-    from .pipeline import Setup
+from ..sim.dynamics import Trajectory
+from ..sim.safety import SafetyConfig
+from ..sim.scenario import Scenario, ScenarioConfig
+from ..sim.setup import Setup, plan_horizon
+from ..sim.tracking import AxisModel, Track, position_sigma, predict
 
 
 def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1):
-    """Predicted intruder boxes from the estimate at `step` (thesis 3.34, MODELS §2).
+    """Predicted intruder boxes from the estimate at `step` (thesis 3.34).
 
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m
@@ -36,7 +34,7 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
 
 def fuel_weight(cfg: ScenarioConfig, step: int = 1) -> float:
     """ε of thesis 3.1 on a plan grid of `step` scenario steps: so small that a plan's whole
-    fuel term stays below one step of arrival time (MODELS §3): 1 / (2 T max|f|₁)."""
+    fuel term stays below one step of arrival time (docs/models.md): 1 / (2 T max|f|₁)."""
     lim = cfg.vehicle
     max_l1 = math.sqrt(2) * lim.f_max + (max(lim.fz_max, -lim.fz_min) if cfg.dim == 3 else 0.0)
     return 1.0 / (2.0 * plan_horizon(cfg, step) * max_l1)
@@ -45,13 +43,6 @@ def fuel_weight(cfg: ScenarioConfig, step: int = 1) -> float:
 def corner_margin(cfg: ScenarioConfig, safety: SafetyConfig, step: int = 1) -> float:
     """The corner-cutting margin v_max dt / 2 sin γ (thesis 3.36) of a plan step of dt·step."""
     return cfg.vehicle.v_max * cfg.dt * step / 2 * math.sin(math.radians(safety.corner_angle_deg))
-
-
-def plan_horizon(cfg: ScenarioConfig, step: int) -> int:
-    """Steps of the plan grid: the horizon in units of `step` scenario steps."""
-    if step < 1 or cfg.horizon % step:
-        raise ValueError(f"planner.step: must divide scenario.horizon = {cfg.horizon}, got {step}")
-    return cfg.horizon // step
 
 
 def lookahead_steps(cfg: ScenarioConfig, step: int, lookahead: float) -> int:

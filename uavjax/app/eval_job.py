@@ -19,28 +19,28 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from verify import write_atomic
 
-from .adsb import RecordingError
-from .cli import fail
-from .config import register, to_static
-from .evaluate import SafetyConfig
-from .scenario import ScenarioConfig
+from ..sim.adsb import RecordingError
+from ..sim.safety import SafetyConfig
+from ..sim.scenario import ScenarioConfig
+from . import certified
+from .config import VerifySchema, conf_dir, fail, register, to_static
 
 
 def build_setup(cfg):
     """The frozen Setup of a composed config; a bad value exits with one line naming it."""
     from verify import ContractError
 
-    from .adsb import AdsbConfig
-    from .cli import conf_dir
-    from .pipeline import Setup
-    from .planners import PlannerConfig
-    from .tracking import TrackerConfig
+    from ..sim.adsb import AdsbConfig
+    from ..sim.scenario import recorded_grid
+    from ..sim.setup import PlannerConfig, Setup
+    from ..sim.tracking import TrackerConfig
 
     try:
         scenario = to_static(ScenarioConfig, cfg.scenario)
@@ -59,33 +59,32 @@ def build_setup(cfg):
             if cfg[name] < 1:
                 raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
         verify_limits(cfg.verify)
-        if setup.planner.name == "bayes_grid":
-            from .bayes_grid import StudyConfig
-
-            to_static(StudyConfig, cfg.grid)
-        if setup.planner.name == "horizon":
-            from .chapter3 import StudyConfig
-
-            to_static(StudyConfig, cfg.horizon)
+        study_settings(cfg)
         if scenario.family == "replay":
-            from .scenario import recorded_grid
-
             recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
     except (ValueError, TypeError, ContractError, RecordingError) as e:
         fail(str(e).splitlines()[0])
     return setup
 
 
-def verify_limits_default():
-    from .config import VerifySchema
+def study_settings(cfg):
+    """(the Study, its frozen settings) that `+experiment=` selected, or None for the
+    encounter batch (checked: errors name the field)."""
+    if cfg.study is None:
+        return None
+    from ..studies.registry import STUDIES
 
-    return verify_limits(VerifySchema())
+    if cfg.study not in STUDIES:
+        raise ValueError(f"study: must be one of {tuple(STUDIES)}, got {cfg.study!r}")
+    study = STUDIES[cfg.study]
+    return study, to_static(study.config, cfg[study.key])
 
 
-def verify_limits(node):
-    """The SCIP limits of `verify.*` (checked: errors name the field)."""
+def verify_limits(node=None):
+    """The SCIP limits of `verify.*` (default: VerifySchema's; checked: errors name the field)."""
     import verify
 
+    node = VerifySchema() if node is None else node
     if node.sample < 0:
         raise ValueError(f"verify.sample: must be >= 0, got {node.sample}")
     if not node.time_limit > 0:
@@ -103,13 +102,9 @@ def run_hydra(args: list[str], config_dir: str) -> None:
     hydra.main(config_path=config_dir, config_name="eval", version_base=None)(run)()
 
 
-def _fingerprint(*identity) -> str:
-    """Names the chunks of one configuration, so a resumed run never mixes in another's."""
-    return hashlib.sha1("|".join(map(repr, identity)).encode()).hexdigest()[:10]
-
-
 def run(cfg) -> dict:
-    """The Hydra task: evaluate cfg.n_scenarios encounters and write the results."""
+    """The Hydra task: the selected study, or evaluate cfg.n_scenarios encounters; the
+    results go into the Hydra run directory."""
     import logging
 
     from hydra.core.hydra_config import HydraConfig
@@ -117,121 +112,172 @@ def run(cfg) -> dict:
     for noisy in ("jax", "matplotlib"):  # Hydra sets the root logger to INFO
         logging.getLogger(noisy).setLevel(logging.WARNING)
     setup = build_setup(cfg)
-    limits = verify_limits(cfg.verify)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
-    if setup.planner.name == "bayes_grid":  # the chapter-4 grid study, not the encounter batch
-        from .bayes_grid import StudyConfig, run_study
-
-        return run_study(to_static(StudyConfig, cfg.grid), out_dir, cfg.seed, cfg.progress, cfg.plot)
-    if setup.planner.name == "horizon":  # the chapter-3 closed-loop formation study
-        from .chapter3 import StudyConfig, run_study
-
-        return run_study(to_static(StudyConfig, cfg.horizon), out_dir, cfg.seed, cfg.progress, cfg.plot)
+    selected = study_settings(cfg)
+    if selected is not None:
+        study, settings = selected
+        return study.run(settings, out_dir, cfg.seed, cfg.progress, cfg.plot)
     return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
-                        cfg.plot_scenarios, cfg.resume, cfg.verify.sample, limits)
+                        cfg.plot_scenarios, cfg.resume, cfg.verify.sample, verify_limits(cfg.verify))
+
+
+def _fingerprint(*identity) -> str:
+    """Names the chunks of one configuration, so a resumed run never mixes in another's."""
+    return hashlib.sha1("|".join(map(repr, identity)).encode()).hexdigest()[:10]
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """Where one run's pieces live, named by a fingerprint of what computes them: chunks of
+    `chunk` scenarios, the first `n_plot` scenarios kept for the figure, the first
+    `n_certify` plans written as bundles for the certified sample."""
+
+    out_dir: Path
+    n_scenarios: int
+    chunk: int
+    n_plot: int
+    n_certify: int
+    tag: str
+
+    @classmethod
+    def of(cls, setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int, n_plot: int, certify: int):
+        chunk = min(chunk_size, n_scenarios)
+        n_plot = min(n_plot, chunk)
+        n_certify = min(certify, chunk) if setup.planner.name == "relax" else 0
+        return cls(out_dir, n_scenarios, chunk, n_plot, n_certify, _fingerprint(setup, seed, chunk, max(n_plot, n_certify)))
+
+    @property
+    def n_keep(self) -> int:
+        return max(self.n_plot, self.n_certify)
+
+    @property
+    def starts(self) -> list[int]:
+        return list(range(0, self.n_scenarios, self.chunk))
+
+    @property
+    def chunk_dir(self) -> Path:
+        return self.out_dir / "chunks"
+
+    @property
+    def certify_dir(self) -> Path:
+        return self.out_dir / "certify"
+
+    def chunk_path(self, start: int) -> Path:
+        return self.chunk_dir / f"chunk-{self.tag}-{start:09d}.npz"
+
+    @property
+    def bundles(self) -> list[Path]:
+        return certified.bundle_paths(self.certify_dir, self.tag, range(self.n_certify))
+
+
+def _bar(console, label: str, unit: str, progress: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(unit), TimeRemainingColumn(),
+                    console=console, disable=not progress)
+
+
+def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tuple[list[dict], dict]:
+    """Every chunk's results (flat numpy arrays: m_ metrics, n_ sizes, p_ plan summaries,
+    and in chunk 0 the s_ scenarios and f_states flights kept for the figure), each
+    computed by ONE compiled function and saved as soon as it is, or loaded when saved;
+    chunk 0 also writes the certified sample's bundles. `done(n)` after each chunk.
+    Returns (parts, timing)."""
+    import jax
+
+    from ..plan.pipeline import eval_chunk
+
+    files.chunk_dir.mkdir(parents=True, exist_ok=True)
+    key = jax.random.key(seed)
+    compiled, timing = None, {"compile_s": 0.0, "run_s": 0.0, "scenarios_computed": 0}
+    parts = []
+    for start in files.starts:
+        path = files.chunk_path(start)
+        if resume and path.exists():
+            with np.load(path) as f:
+                parts.append({k: f[k] for k in f.files})
+        else:
+            if compiled is None:
+                t0 = time.perf_counter()
+                compiled = eval_chunk.lower(setup, key, start, files.chunk, files.n_keep).compile()
+                timing["compile_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            metrics, sizes, planned, keep = jax.device_get(compiled(key, start))
+            timing["run_s"] += time.perf_counter() - t0
+            timing["scenarios_computed"] += files.chunk
+            part = {f"m_{k}": v for k, v in vars(metrics).items()}
+            part.update({f"n_{k}": v for k, v in sizes.items()})
+            part.update({f"p_{k}": v for k, v in planned.items()})
+            if start == 0 and files.n_keep:
+                scenario, flight, _ = keep
+                part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items()})
+                part["f_states"] = flight.states[: files.n_plot]
+                if files.n_certify:  # before the chunk: a saved chunk 0 means its bundles exist
+                    files.certify_dir.mkdir(exist_ok=True)
+                    certified.write_bundles(setup, keep, files.bundles)
+            write_atomic(path, lambda f, part=part: np.savez(f, **part))
+            parts.append(part)
+        done(min(start + files.chunk, files.n_scenarios))
+    return parts, timing
 
 
 def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int = 1024, progress: bool = True,
                  plot: bool = True, plot_scenarios: int = 4, resume: bool = True, certify: int = 16,
                  limits=None) -> dict:
-    """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`; with planner=relax,
-    certify the first `certify` of them (at most one chunk) within `limits`; returns the summary."""
-    import jax
-
-    from . import certified
-    from .pipeline import eval_chunk
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    chunk_dir = out_dir / "chunks"
-    chunk_dir.mkdir(exist_ok=True)
-    chunk = min(chunk_size, n_scenarios)
-    n_plot = min(plot_scenarios, chunk) if plot else 0
-    n_certify = min(certify, chunk) if setup.planner.name == "relax" else 0
-    n_keep = max(n_plot, n_certify)
-    tag = _fingerprint(setup, seed, chunk, n_keep)
-    certify_dir = out_dir / "certify"
-    bundles = certified.bundle_paths(certify_dir, tag, range(n_certify))
-    key = jax.random.key(seed)
-    starts = list(range(0, n_scenarios, chunk))
-    compiled, compile_s, run_s, computed = None, 0.0, 0.0, 0
-    parts = []
-
+    """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`: compute the chunks,
+    certify (planner=relax) the first `certify` plans (at most one chunk) within `limits`,
+    report; returns the summary."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    files = RunFiles.of(setup, n_scenarios, seed, out_dir, chunk_size, plot_scenarios if plot else 0, certify)
     console = Console(stderr=True)
-    bar = Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("scenarios"),
-                   TimeRemainingColumn(), console=console, disable=not progress)
+    parts, records = [], []
     try:
-        with bar:
+        with _bar(console, "eval", "scenarios", progress) as bar:
             task = bar.add_task("eval", total=n_scenarios)
-            for start in starts:
-                path = chunk_dir / f"chunk-{tag}-{start:09d}.npz"
-                if resume and path.exists():
-                    with np.load(path) as f:
-                        parts.append({k: f[k] for k in f.files})
-                else:
-                    if compiled is None:
-                        t0 = time.perf_counter()
-                        compiled = eval_chunk.lower(setup, key, start, chunk, n_keep).compile()
-                        compile_s = time.perf_counter() - t0
-                    t0 = time.perf_counter()
-                    metrics, sizes, planned, keep = jax.device_get(compiled(key, start))
-                    run_s += time.perf_counter() - t0
-                    computed += chunk
-                    part = {f"m_{k}": v for k, v in vars(metrics).items()}
-                    part.update({f"n_{k}": v for k, v in sizes.items()})
-                    part.update({f"p_{k}": v for k, v in planned.items()})
-                    if start == 0 and n_keep:
-                        scenario, flight, _ = keep
-                        part.update({f"s_{k}": v[:n_plot] for k, v in vars(scenario).items()})
-                        part["f_states"] = flight.states[:n_plot]
-                        if n_certify:  # before the chunk: a saved chunk 0 means its bundles exist
-                            certify_dir.mkdir(exist_ok=True)
-                            certified.write_bundles(setup, keep, bundles)
-                    write_atomic(path, lambda f, part=part: np.savez(f, **part))
-                    parts.append(part)
-                bar.update(task, completed=min(start + chunk, n_scenarios))
-        records = []
-        if n_certify:
-            limits = limits or verify_limits_default()
-            certify_bar = Progress(TextColumn("certify"), BarColumn(), MofNCompleteColumn(), TextColumn("plans (SCIP)"),
-                                   TimeRemainingColumn(), console=console, disable=not progress)
-            with certify_bar:
-                done = certify_bar.add_task("certify", total=n_certify)
-                records = certified.certify_sample(bundles, limits, _fingerprint(limits),
-                                                lambda n: certify_bar.update(done, completed=n), resume)
+            parts, timing = compute_chunks(setup, files, seed, resume, lambda n: bar.update(task, completed=n))
+        if files.n_certify:
+            limits = limits or verify_limits()
+            with _bar(console, "certify", "plans (SCIP)", progress) as bar:
+                task = bar.add_task("certify", total=files.n_certify)
+                records = certified.certify_sample(files.bundles, limits, _fingerprint(limits),
+                                                   lambda n: bar.update(task, completed=n), resume)
     except KeyboardInterrupt:
+        saved = len(list(files.chunk_dir.glob(f"chunk-{files.tag}-*.npz")))
         console.print(
-            f"interrupted: {len(parts)} of {len(starts)} chunks are saved in {chunk_dir} (and every finished "
-            f"certificate in {certify_dir}); rerun with hydra.run.dir={out_dir} to resume"
+            f"interrupted: {saved} of {len(files.starts)} chunks are saved in {files.chunk_dir} (and every finished "
+            f"certificate in {files.certify_dir}); rerun with hydra.run.dir={out_dir} to resume"
         )
         raise SystemExit(130)
+    return report(setup, files, seed, parts, records, timing, plot, console)
 
-    results = {k: np.concatenate([p[k] for p in parts])[:n_scenarios] for k in parts[0] if k[:2] in ("m_", "n_", "p_")}
+
+def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[dict], timing: dict, plot: bool,
+           console) -> dict:
+    """`scenarios.csv`, `summary.json`, the figures and the terminal table of a finished
+    run; returns the summary."""
+    import jax
+
+    n = files.n_scenarios
+    results = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0] if k[:2] in ("m_", "n_", "p_")}
     rows = scenario_rows(results, certified.rows_by_index(records))
-    summary = summarise(results, setup, n_scenarios, seed)
+    summary = summarise(results, setup, n, seed)
     summary["certified_sample"] = certified.summarise(records)
-    summary["timing"] = {
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "scenarios_computed": computed,
-        "scenarios_per_s": computed / run_s if run_s > 0 else None,
-        "backend": jax.default_backend(),
-    }
-    write_rows(out_dir / "scenarios.csv", rows)
-    write_atomic(out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
-    if plot and n_plot:
-        first = parts[0]
+    run_s = timing["run_s"]
+    summary["timing"] = {**timing, "scenarios_per_s": timing["scenarios_computed"] / run_s if run_s > 0 else None,
+                         "backend": jax.default_backend()}
+    write_rows(files.out_dir / "scenarios.csv", rows)
+    write_atomic(files.out_dir / "summary.json", lambda f: f.write(json.dumps(summary, indent=2).encode()))
+    if plot and files.n_plot:
         from .plots import eval_figure
 
-        eval_figure(out_dir / "eval.png", first, results, setup)
+        eval_figure(files.out_dir / "eval.png", parts[0], results, setup)
     if plot and records:
         from .plots import certified_figure
 
-        certified_figure(out_dir / "certify.png", records)
+        certified_figure(files.out_dir / "certify.png", records)
     print_summary(summary, console)
-    console.print(f"results: {out_dir}")
+    console.print(f"results: {files.out_dir}")
     return summary
 
 
@@ -255,8 +301,8 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         "min_popup_distance_m": _finite_min(r["m_popup_distance"], (1, 2)),
         "nmac": r["m_nmac"],
         "well_clear_loss": r["m_well_clear_loss"],
-        "arrived": np.sum(r["m_arrival_step"] >= 0, axis=1),
-        "last_arrival_step": np.max(r["m_arrival_step"], axis=1),
+        "arrived": np.sum(r["m_reached_goal_step"] >= 0, axis=1),
+        "last_arrival_step": np.max(r["m_reached_goal_step"], axis=1),
         "path_length_m": np.sum(r["m_path_length"], axis=1),
         "fuel_Ns": np.sum(r["m_fuel"], axis=1),
         "track_rmse_10s_m": r["m_track_rmse"][:, 0],
@@ -326,8 +372,8 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "uav_box_pairs": int(box_pairs.sum()),
         "popup_incursions": int((r["m_popup_distance"] < 0).sum()),
         "uav_popup_pairs": int(pop_pairs.sum()),
-        "arrived_fraction": float((r["m_arrival_step"] >= 0).sum() / max(active_uavs, 1)),
-        "arrival_step": _stat(r["m_arrival_step"][r["m_arrival_step"] >= 0].astype(float)),
+        "arrived_fraction": float((r["m_reached_goal_step"] >= 0).sum() / max(active_uavs, 1)),
+        "arrival_step": _stat(r["m_reached_goal_step"][r["m_reached_goal_step"] >= 0].astype(float)),
         "path_length_m": _stat(r["m_path_length"][r["m_path_length"] > 0]),
         "fuel_Ns": _stat(r["m_fuel"][r["m_path_length"] > 0]),
         "track_rmse_10s_m": _stat(r["m_track_rmse"][:, 0]),

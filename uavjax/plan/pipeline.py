@@ -3,18 +3,20 @@ sample -> ADS-B reports -> Kalman tracks -> plan -> roll out -> metrics."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 
+from ..sim.adsb import Reports, sample_reports
+from ..sim.dynamics import Trajectory
+from ..sim.safety import Metrics, evaluate
+from ..sim.scenario import Scenario, sample_one
+from ..sim.setup import Setup
+from ..sim.tracking import Track, track
 from . import relax
-from .adsb import AdsbConfig, Reports, sample_reports
-from .evaluate import Metrics, SafetyConfig, evaluate
-from .planners import PlannerConfig, Trajectory, straight
-from .scenario import Scenario, ScenarioConfig, sample_one
-from .tracking import Track, TrackerConfig, axis_models, track
+from .baseline import straight
 
 PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
@@ -22,28 +24,6 @@ PLANNERS = {
     "relax": relax.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)
-
-
-@dataclass(frozen=True)
-class Setup:
-    """Everything static about one evaluation run (hashable: it keys the jit cache)."""
-
-    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
-    adsb: AdsbConfig = field(default_factory=AdsbConfig)
-    tracking: TrackerConfig = field(default_factory=TrackerConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-
-    def __post_init__(self):
-        self.adsb.period_steps(self.scenario.dt)
-        self.adsb.channel(self.scenario.dt)
-        if self.planner.name == "relax":
-            relax.scenario_config(self)
-
-    def axis_model(self):
-        """The tracker's per-axis model, its report noise taken from the ADS-B model."""
-        dim = self.scenario.dim
-        return axis_models(self.tracking, self.scenario.dt, self.adsb.pos_sigma(dim), self.adsb.vel_sigma(dim))
 
 
 @jax.tree_util.register_dataclass

@@ -1,6 +1,6 @@
 """ADS-B surveillance: the report model, and recorded tracks in OpenSky/traffic CSV form.
 
-Report model (MODELS §4): reports at `rate_hz`, position noise from the NACp category
+Report model (docs/models.md, "ADS-B report model"): reports at `rate_hz`, position noise from the NACp category
 (a 95 % horizontal bound, EPU, turned into a per-axis σ), velocity noise from NACv,
 latency, bursty dropouts (a two-state Gilbert channel) and optional outliers.
 """

@@ -1,4 +1,4 @@
-"""Linear vehicle dynamics (thesis 3.11-3.24, MODELS §1) and differentiable constraint residuals.
+"""Linear vehicle dynamics (thesis 3.11-3.24) and differentiable constraint residuals.
 
 State `s = [p, v]` (2-D: x, y, vx, vy; 3-D adds z, vz), control `u = f` in N.
 Continuous `p' = v`, `v' = (f - D v) / m`, discretised EXACTLY with a zero-order hold
@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 @dataclass(frozen=True)
 class VehicleLimits:
-    """Static limits of a UAV type (quadcopter defaults from MODELS §1, §5).
+    """Static limits of a UAV type (the thesis's quadcopter, §3.4).
 
     mass kg; damping N s/m; speeds m/s; forces N; n_faces: H of the speed and force H-gons;
     goal_tolerance m: how close counts as arrived (δ of thesis 3.38).
@@ -32,6 +32,18 @@ class VehicleLimits:
     fz_max: float = 20.0
     n_faces: int = 16
     goal_tolerance: float = 5.0
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Trajectory:
+    """Flown (or planned) motion of every UAV of a scenario.
+
+    states: (..., C, T+1, 2d) [p m, v m/s]; controls: (..., C, T, d) N.
+    """
+
+    states: jax.Array
+    controls: jax.Array
 
 
 def discretize(dim: int, dt: float, mass: float, damping: float = 0.0):
@@ -71,7 +83,7 @@ def speed_residual(v: jax.Array, limits: VehicleLimits) -> jax.Array:
     """Positive parts of the speed limits (3.28-3.31); v (..., d) m/s -> (...,) m/s.
 
     Horizontal: max over H-gon faces of `a_h·v - v_max`; the non-convex lower bound
-    `v_min <= |v_xy|` holds when at least ONE face has `a_h·v >= v_min` (MODELS §1:
+    `v_min <= |v_xy|` holds when at least ONE face has `a_h·v >= v_min` (docs/models.md, "Dynamics":
     the thesis's own form bounds every face, which is wrong). Vertical (3-D): box bounds.
     """
     proj = v[..., :2] @ hgon_normals(limits.n_faces).T

@@ -163,7 +163,7 @@ class Scenario:
 
 
 def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
-    """Offsets from the leader in the track frame (along, cross), (n, 2) m (MODELS §6)."""
+    """Offsets from the leader in the track frame (along, cross), (n, 2) m (thesis 3.3.1)."""
     c = np.arange(n, dtype=float)
     if name == "linear":  # line abreast, thesis 3.3.1.1
         return np.stack([np.zeros(n), c * spacing], -1)
@@ -328,7 +328,7 @@ def _replay_intruders(key, cfg: ScenarioConfig):
 
 
 def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
-    """Scenario `index` of the run with root `key` (MODELS §1-2)."""
+    """Scenario `index` of the run with root `key` (thesis 3.11-3.36; docs/models.md, "Scenarios")."""
     k = jax.random.fold_in(key, index)
     k_uav, k_box, k_pop, k_int, k_rev = jax.random.split(k, 5)
     state, goal, cruise, uav_active = _sample_uavs(k_uav, cfg)

@@ -5,7 +5,7 @@ their exact certificates (`verify.grid`).
 Moving AI's rule: 8-connected, octile costs (√2 diagonals), a diagonal move only where
 both orthogonal neighbours are free; '.', 'G' and 'S' are passable, '@', 'O', 'T' and 'W'
 are not. `.scen` coordinates are (x, y) = (column, row). Many small grids at once, and
-gradients, are `uavjax.risk`'s job (JAX); one huge grid is this module's.
+gradients, are `uavjax.grids.risk`'s job (JAX); one huge grid is this module's.
 """
 
 from __future__ import annotations

@@ -1,0 +1,104 @@
+"""Figures: a few scenarios seen from above, and the distribution of minimum separation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
+    """Top views of the kept scenarios (UAV paths, true intruder tracks, no-fly boxes,
+    pop-ups) and a histogram of each scenario's minimum horizontal separation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    n_keep = sample["f_states"].shape[0]
+    n_panels = n_keep + 1
+    cols = min(n_panels, 3)
+    rows = -(-n_panels // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.6 * rows), squeeze=False)
+    axes = axes.ravel()
+    half = np.asarray(setup.scenario.airspace[:2]) / 2
+    for i in range(n_keep):
+        ax = axes[i]
+        for lo, hi, on in zip(sample["s_box_lo"][i], sample["s_box_hi"][i], sample["s_box_active"][i]):
+            if on:
+                ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), color="0.6", alpha=0.6))
+        for lo, hi, on, t in zip(sample["s_popup_lo"][i], sample["s_popup_hi"][i], sample["s_popup_active"][i],
+                                 sample["s_popup_reveal"][i]):
+            if on:
+                ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), fill=False, ls="--", color="tab:orange"))
+                ax.annotate(f"t={t}", lo[:2], color="tab:orange", fontsize=7)
+        for j, on in enumerate(sample["s_intruder_active"][i]):
+            if on:
+                track = sample["s_intruder"][i][:, j, :2]
+                ax.plot(track[:, 0], track[:, 1], color="tab:red", lw=1)
+                ax.plot(*track[0], "o", color="tab:red", ms=3)
+        for c, on in enumerate(sample["s_uav_active"][i]):
+            if on:
+                p = sample["f_states"][i, c, :, :2]
+                ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5)
+                ax.plot(*p[0], "o", color="tab:blue", ms=4)
+                ax.plot(*sample["s_uav_goal"][i, c, :2], "x", color="tab:blue")
+        ax.set_xlim(-1.3 * half[0], 1.3 * half[0])
+        ax.set_ylim(-1.3 * half[1], 1.3 * half[1])
+        ax.add_patch(Rectangle(-half, *(2 * half), fill=False, color="k", lw=0.5))
+        ax.set_aspect("equal")
+        ax.set_title(f"scenario {sample['s_index'][i]} (blue: UAVs, red: intruders)", fontsize=9)
+        ax.set_xlabel("east (m)")
+        ax.set_ylabel("north (m)")
+    ax = axes[n_keep]
+    minimum = np.min(results["m_min_horizontal"], axis=(1, 2), initial=np.inf)
+    minimum = minimum[np.isfinite(minimum)]
+    if minimum.size:
+        bins = np.logspace(np.log10(max(minimum.min(), 1.0)), np.log10(minimum.max() + 1), 40)
+        ax.hist(minimum, bins=bins, color="tab:blue")
+        ax.set_xscale("log")
+    ax.axvline(setup.safety.nmac_horizontal, color="tab:red", ls="--", label="NMAC 500 ft")
+    ax.axvline(setup.safety.well_clear_horizontal, color="tab:orange", ls="--", label="well clear 4,000 ft")
+    ax.set_xlabel("minimum horizontal separation UAV-intruder per scenario (m)")
+    ax.set_ylabel("scenarios")
+    ax.legend(fontsize=8)
+    for ax in axes[n_panels:]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def certified_figure(path: Path, records: list[dict]) -> None:
+    """The certified sample: SCIP's time to its result cold vs warm-started (log-log, one
+    point per plan), and per plan the relaxation's cost, the repaired plan's cost and
+    SCIP's proven bound."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from verify.solving import DECIDED
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
+    cold = np.array([r["cold"]["time_s"] for r in records])
+    warm = np.array([r["warm"]["time_s"] for r in records])
+    solved = np.array([r["cold"]["status"] in DECIDED for r in records])
+    left.loglog(cold[solved], warm[solved], "o", label="solved")
+    left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="cold: not solved within the limit / infeasible")
+    span = [min(cold.min(), warm.min()) / 1.5, max(cold.max(), warm.max()) * 1.5]
+    left.plot(span, span, "k--", lw=0.8, label="no speed-up")
+    left.set(xlabel="SCIP cold (s)", ylabel="SCIP warm-started (s)", title="time to SCIP's result")
+    left.legend(fontsize=8)
+    x = np.arange(len(records))
+    nan = lambda v: np.nan if v is None else v
+    right.plot(x, [nan(r["relax_cost"]) for r in records], "s", mfc="none", label="relaxation (raw)")
+    right.plot(x, [nan(r["repaired_cost"]) for r in records], "o", label="repaired (exactly feasible)")
+    right.plot(x, [nan(r["bound"]) for r in records], "_", ms=14, color="k", label="SCIP's proven bound")
+    right.set(xlabel="sampled scenario", ylabel="cost (Σ arrival steps + ε fuel)", title="plan cost")
+    right.set_xticks(x, [str(r["index"]) for r in records], fontsize=7)
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,21 @@
+"""The batched world: encounter sampling, ADS-B reports, vehicle dynamics, intruder
+tracking and the safety metrics, plus `Setup` (what one run is), which every wing imports.
+
+Axis convention: the world is TIME-MAJOR. Per scenario, everything that varies over time
+has the step first: `Scenario.intruder` (T+1, I, 2d), `Reports` and `Track` (T+1, I, ...);
+a batch adds leading axes in front. Time-major keeps each step's (vehicles, intruders)
+block contiguous for `lax.scan`, the choice that made the tracker fast. Plans and flights
+(`Trajectory`, the relaxation, `verify.Plan`) are per vehicle, (C, T+1, ...), as the
+verifier's contract is; the safety metrics are the one place that turns a flight time-major.
+"""
+
+from .._lazy import exports
+
+__getattr__, __dir__, __all__ = exports(__name__, {
+    ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports"),
+    ".dynamics": ("Trajectory", "VehicleLimits", "discretize", "rollout"),
+    ".safety": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
+    ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
+    ".setup": ("PlannerConfig", "Setup"),
+    ".tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
+})
