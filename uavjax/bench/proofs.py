@@ -4,7 +4,7 @@ Instances `verify.instances.crossing(seed, n_vehicles)` (T = 20, 2-D, 5 static b
 1 intruder, H = 16):
 - 1 UAV, seeds 0..4: the plan is SCIP's optimum, repaired to an exactly feasible plan;
   ours = `verify.prove` (gap 1e-3), then `verify.check_proof`; SCIP = `verify.solve` to
-  the same gap, cold (the float solve the issue compares with) and warm-started with the
+  the same gap, cold (the float solve a proof competes with) and warm-started with the
   same plan the proof gets (both sides then know the plan);
 - 3 UAVs, seed 0 (the verifier's reference instance): proven gap, proof and check time.
 Every proof must check VALID. Last line (medians over the 1-UAV seeds):

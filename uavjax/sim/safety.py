@@ -97,33 +97,16 @@ def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
     return horizontal & (vertical <= cfg.well_clear_vertical)
 
 
-def evaluate(
-    cfg: ScenarioConfig,
-    safety: SafetyConfig,
-    scenario: Scenario,
-    flight: Trajectory,
-    track: Track,
-    model: AxisModel,
-    received: jax.Array,
-    established_after: int = 3,
-) -> Metrics:
-    """Metrics of ONE scenario. `track` (T+1, I, ...) is the tracker's output for it from
-    the reports marked in `received` (T+1, I); a track counts for the tracking error once
-    `established_after` reports were fused."""
-    dim, dt = cfg.dim, cfg.dt
-    inf = jnp.inf
-    p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d)
-    v_u = jnp.swapaxes(flight.states[..., dim:], 0, 1)
+def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p_u, v_u):
+    """The closest approaches over the flight, squared horizontal and vertical (C, I) to
+    intruders and (C, C) between UAVs, signed distances (C, B) to boxes and (C, P) to
+    revealed pop-ups, and the NMAC and well-clear-loss event counts. p_u, v_u: (T+1, C, d)."""
+    dim, inf = cfg.dim, jnp.inf
     p_i, v_i = scenario.intruder[..., :dim], scenario.intruder[..., dim:]  # (T+1, I, d)
     pair = scenario.uav_active[:, None] & scenario.intruder_active[None, :]  # (C, I)
 
-    C = p_u.shape[1]
-    uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
-
     def separations(pu, vu, pi, vi, t):
-        """At one step: squared horizontal and vertical distances (C, I) to intruders and
-        (C, C) between UAVs, signed distances (C, B) and (C, P) to boxes and revealed
-        pop-ups; NMAC and WCV flags (C, I)."""
+        """At one step: the distances above and the NMAC and WCV flags (C, I)."""
         rel, rel_v = pu[:, None] - pi[None], vu[:, None] - vi[None]
         horiz2 = jnp.sum(rel[..., :2] ** 2, -1)  # squared: the root is taken once, of the minimum
         vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz2)
@@ -152,7 +135,48 @@ def evaluate(
     start = (jax.tree_util.tree_map(lambda s: jnp.full(s.shape, inf, s.dtype), shapes),
              jnp.zeros(flag.shape, bool), jnp.zeros(flag.shape, bool), 0, 0)
     (lowest, _, _, n_nmac, n_wcv), _ = jax.lax.scan(step, start, (p_u, v_u, p_i, v_i, steps))
-    horiz2, vert, h2_uu, v_uu, box, pop = lowest
+    return lowest, n_nmac, n_wcv
+
+
+def _track_rmse(model: AxisModel, track: Track, scenario: Scenario, received, dim: int, dt: float,
+                lookahead: float, established_after: int):
+    """() m the RMSE of the position the tracker predicts `lookahead` s ahead, over the
+    established tracks of active intruders; NaN when none has a look-ahead in the horizon."""
+    p_i = scenario.intruder[..., :dim]
+    steps = int(round(lookahead / dt))
+    n = p_i.shape[0]
+    if steps >= n:
+        return jnp.nan
+    pred = lookahead_position(model, track, steps)[: n - steps]  # (n-steps, I, d)
+    truth = p_i[steps:]
+    fused = jnp.cumsum(received.astype(jnp.int32), axis=0)[: n - steps]
+    ok = (fused >= established_after) & scenario.intruder_active[None]
+    err2 = jnp.sum((pred - truth) ** 2, -1)
+    count = jnp.sum(ok)
+    return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)
+
+
+def evaluate(
+    cfg: ScenarioConfig,
+    safety: SafetyConfig,
+    scenario: Scenario,
+    flight: Trajectory,
+    track: Track,
+    model: AxisModel,
+    received: jax.Array,
+    established_after: int = 3,
+) -> Metrics:
+    """Metrics of ONE scenario. `track` (T+1, I, ...) is the tracker's output for it from
+    the reports marked in `received` (T+1, I); a track counts for the tracking error once
+    `established_after` reports were fused."""
+    dim, dt, inf = cfg.dim, cfg.dt, jnp.inf
+    p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d): the flight turned time-major
+    v_u = jnp.swapaxes(flight.states[..., dim:], 0, 1)
+    pair = scenario.uav_active[:, None] & scenario.intruder_active[None, :]  # (C, I)
+    C = p_u.shape[1]
+    uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
+
+    (horiz2, vert, h2_uu, v_uu, box, pop), n_nmac, n_wcv = _encounters(cfg, safety, scenario, p_u, v_u)
     horiz, h_uu = jnp.sqrt(horiz2), jnp.sqrt(h2_uu)
     box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], box, inf)
     pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
@@ -162,19 +186,7 @@ def evaluate(
     arrival = jnp.where(scenario.uav_active, arrival, -1)
     length = jnp.sum(safe_norm(jnp.diff(p_u, axis=0)), 0)
     fuel = jnp.sum(jnp.abs(flight.controls), axis=(-1, -2)) * dt
-
-    def rmse(lookahead):
-        steps = int(round(lookahead / dt))
-        n = p_i.shape[0]
-        if steps >= n:
-            return jnp.nan
-        pred = lookahead_position(model, track, steps)[: n - steps]  # (n-steps, I, d)
-        truth = p_i[steps:]
-        fused = jnp.cumsum(received.astype(jnp.int32), axis=0)[: n - steps]
-        ok = (fused >= established_after) & scenario.intruder_active[None]
-        err2 = jnp.sum((pred - truth) ** 2, -1)
-        count = jnp.sum(ok)
-        return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)
+    rmse = [_track_rmse(model, track, scenario, received, dim, dt, x, established_after) for x in safety.lookahead]
 
     return Metrics(
         min_horizontal=jnp.where(pair, horiz, inf),
@@ -188,5 +200,5 @@ def evaluate(
         reached_goal_step=arrival,
         path_length=jnp.where(scenario.uav_active, length, 0.0),
         fuel=jnp.where(scenario.uav_active, fuel, 0.0),
-        track_rmse=jnp.stack([rmse(x) for x in safety.lookahead]),
+        track_rmse=jnp.stack(rmse),
     )
