@@ -9,7 +9,7 @@ crosses its route from the north at 40 m/s, a second one later from the south; b
 first seen (800 m ADS-B range) after take-off. (`intruders="head_on"`: one along the route
 instead: the thesis's Q2 = 16 then makes a cube about as large as the route.) Scenario 1
 releases the formation while a collision is sensed, scenario 2 holds it throughout.
-`run_study` flies every formation x scenario x method and writes the table and figures.
+`run_chapter3` flies every formation x scenario x method and writes the table and figures.
 """
 
 from __future__ import annotations
