@@ -23,6 +23,7 @@ bench: $(STAMP)
 	$(BIN)/python -m uavjax.bench.eval
 	$(BIN)/python -m uavjax.bench.verify
 	$(BIN)/python -m uavjax.bench.warmstart
+	$(BIN)/python -m uavjax.bench.relax
 	$(BIN)/python -m uavjax.bench.proofs
 	$(BIN)/python -m uavjax.bench.grid
 	$(BIN)/python -m uavjax.bench.horizon

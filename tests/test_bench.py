@@ -61,3 +61,17 @@ def test_warmstart_bench_agrees_with_cold_and_reports_a_ratio(capsys):
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())
     assert {"feasible_frac", "median_gap", "relax_per_s", "wall_ratio", "ceiling", "repair_s"} <= set(fields)
+
+
+def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
+    from uavjax.bench import relax as relax_bench
+
+    with jax.enable_x64(False):  # the benchmark's own setting: float32
+        relax_bench.main(["--instances", "1", "--vehicles", "2", "--batch", "2", "--iterations", "30",
+                          "--restarts", "1", "--offsets", "0", "3"])
+    line = last_line(capsys)
+    assert line.startswith("ratio=")
+    fields = dict(kv.split("=") for kv in line.split())
+    assert {"feasible_frac", "median_gap", "relax_per_s", "scip_per_s", "evals_per_instance",
+            "kernel_gflops"} <= set(fields)
+    assert fields["evals_per_instance"] == "60" and float(fields["kernel_gflops"]) > 0

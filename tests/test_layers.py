@@ -131,10 +131,10 @@ def test_the_checker_finds_each_kind_of_break(tmp_path, files, expected):
 
 def test_every_experiment_names_a_registered_study_and_every_planner_runs():
     from uavjax.plan.pipeline import PLANNERS
-    from uavjax.sim.setup import PLANNERS as NAMES
+    from uavjax.sim.setup import PLANNER_NAMES
     from uavjax.studies.registry import STUDIES
 
     named = {line.split(":", 1)[1].strip() for path in (ROOT / "conf" / "experiment").glob("*.yaml")
              for line in path.read_text().splitlines() if line.startswith("study:")}
     assert named == set(STUDIES)
-    assert set(PLANNERS) == set(NAMES)
+    assert set(PLANNERS) == set(PLANNER_NAMES)

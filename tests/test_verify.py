@@ -498,6 +498,7 @@ def test_relative_gap_and_arrival_step_by_hand():
     assert verify.relative_gap(40.0, 41.0) == 0.0  # a bound above the cost proves nothing more
     assert verify.relative_gap(0.5, 0.25) == pytest.approx(0.25)  # below one step: absolute
     assert verify.relative_gap(40.0, None) is None
+    assert verify.relative_gap(Fraction(3), Fraction(2)) == pytest.approx(1 / 3)  # proofs' exact bounds
     from verify.constraints import arrival_step
 
     assert arrival_step([False, True, False, True, True]) == 3  # the last entry that stays

@@ -175,10 +175,10 @@ def check(problem: Problem, plan: Plan) -> Feasibility:
 
 def relative_gap(cost, bound) -> float | None:
     """How far a plan of `cost` can be from the optimum when no plan costs less than
-    `bound`: max(cost - bound, 0) / max(|cost|, 1); None without a bound. Relative above one
+    `bound`: max(cost - bound, 0) / max(|cost|, 1); None without either. Relative above one
     step of arrival (every real plan's cost), absolute below it, where only hover fuel is
-    left and a 1e-3 m repair margin alone moves the cost by ~1e-5."""
-    if bound is None:
+    left and a 1e-3 m repair margin alone moves the cost by ~1e-5. Exact for Fractions
+    until the final float."""
+    if cost is None or bound is None:
         return None
-    cost = float(cost)
-    return max(cost - float(bound), 0.0) / max(abs(cost), 1.0)
+    return float(max(cost - bound, 0) / max(abs(cost), 1))

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from pyscipopt import LP
 
-from .exact import check
+from .exact import check, relative_gap
 from .milp import model
 from .problem import Plan, Problem, plan_to_dict, restrict, restrict_plan, write_atomic, write_json_atomic
 from .proofcheck import MANIFEST
@@ -75,7 +75,7 @@ class Proof:
 
     @property
     def gap(self) -> float:
-        return float((self.upper_bound - self.lower_bound) / max(abs(self.upper_bound), Fraction(1, 10**9)))
+        return relative_gap(self.upper_bound, self.lower_bound)
 
 
 @dataclass

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
-from .exact import check
+from .exact import check, relative_gap
 from .milp import model
 from .problem import ContractError, Problem, plan_from_dict, restrict
 from .vipr import ViprError, fmt, from_linear, read
@@ -44,9 +44,7 @@ class ProofCheck:
 
     @property
     def gap(self) -> float | None:
-        if self.lower_bound is None or self.upper_bound is None:
-            return None
-        return float((self.upper_bound - self.lower_bound) / max(abs(self.upper_bound), Fraction(1, 10**9)))
+        return relative_gap(self.upper_bound, self.lower_bound)
 
     def describe(self) -> str:
         if not self.valid:

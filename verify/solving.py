@@ -19,7 +19,7 @@ import numpy as np
 from pyscipopt import SCIP_PARAMSETTING, quicksum
 
 from .constraints import arrival_steps
-from .exact import simulate
+from .exact import relative_gap, simulate
 from .milp import TIGHT, Milp, build, plan_values, solution_plan
 from .problem import Plan, Problem, check_plan, restrict, restrict_plan
 
@@ -103,12 +103,6 @@ class Solution:
     @property
     def decided(self) -> bool:
         return self.status in DECIDED or self.status == "infeasible"
-
-
-def _relative_gap(objective, bound):
-    if objective is None or bound is None:
-        return None
-    return max(objective - bound, 0.0) / max(abs(objective), 1e-9)
 
 
 def warm_start(milp: Milp, plan: Plan, kind: str = "full") -> WarmStart:
@@ -207,7 +201,7 @@ def _run(milp: Milp, limits: Limits, time_left: float, start: Plan | None, start
     if bound is not None and abs(bound) >= s.infinity():
         bound = None  # stopped before the root LP: no bound yet
     reason = "SCIP proved that no plan meets every constraint" if status == "infeasible" else ""
-    return Solution(status, objective, bound, _relative_gap(objective, bound), s.getNNodes(), s.getSolvingTime(), 1,
+    return Solution(status, objective, bound, relative_gap(objective, bound), s.getNNodes(), s.getSolvingTime(), 1,
                     plan, ws, reason, s.getSolvingTime())
 
 
@@ -244,7 +238,7 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
         if _separated(p, plan):
             objective = sum(s.objective for s in parts)
             status = "optimal" if all(s.status == "optimal" for s in parts) else "gap_limit"
-            return Solution(status, objective, bound, _relative_gap(objective, bound), nodes,
+            return Solution(status, objective, bound, relative_gap(objective, bound), nodes,
                             time.perf_counter() - t0, len(parts), plan, ws, scip_s=scip_s)
     if left() <= 0:
         return Solution("time_limit", None, bound, None, nodes, time.perf_counter() - t0, len(parts), None, ws,
@@ -252,7 +246,7 @@ def solve(milp: Milp, limits: Limits | None = None, start: Plan | None = None, s
     # the vehicles' own optima conflict (or ran out of time): solve them together
     full = _run(milp, limits, left(), start, start_kind)
     if bound is not None and full.bound is not None and bound > full.bound:
-        full = dataclasses.replace(full, bound=bound, gap=_relative_gap(full.objective, bound))
+        full = dataclasses.replace(full, bound=bound, gap=relative_gap(full.objective, bound))
     return dataclasses.replace(full, nodes=full.nodes + nodes, time_s=time.perf_counter() - t0,
                                runs=full.runs + len(parts), scip_s=full.scip_s + scip_s)
 

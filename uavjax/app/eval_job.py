@@ -121,6 +121,9 @@ def run(cfg) -> dict:
                         cfg.plot_scenarios, cfg.resume, cfg.verify.sample, verify_limits(cfg.verify))
 
 
+CHUNK_FORMAT = 2  # the arrays a chunk file holds (2: the metric `reached_goal_step`)
+
+
 def _fingerprint(*identity) -> str:
     """Names the chunks of one configuration, so a resumed run never mixes in another's."""
     return hashlib.sha1("|".join(map(repr, identity)).encode()).hexdigest()[:10]
@@ -144,7 +147,7 @@ class RunFiles:
         chunk = min(chunk_size, n_scenarios)
         n_plot = min(n_plot, chunk)
         n_certify = min(certify, chunk) if setup.planner.name == "relax" else 0
-        return cls(out_dir, n_scenarios, chunk, n_plot, n_certify, _fingerprint(setup, seed, chunk, max(n_plot, n_certify)))
+        return cls(out_dir, n_scenarios, chunk, n_plot, n_certify, _fingerprint(setup, seed, chunk, max(n_plot, n_certify), CHUNK_FORMAT))
 
     @property
     def n_keep(self) -> int:

@@ -40,7 +40,7 @@ from verify.kinematics import axis_dynamics
 from ..sim import kalman
 
 METHODS = ("dynamic", "fixed")
-PLANNERS = ("scip", "relax")
+LOOP_PLANNERS = ("scip", "relax")
 
 
 @dataclass(frozen=True)
@@ -94,8 +94,8 @@ class HorizonConfig:
 
         if self.method not in METHODS:
             bad("method", f"must be one of {METHODS}")
-        if self.planner not in PLANNERS:
-            bad("planner", f"must be one of {PLANNERS}")
+        if self.planner not in LOOP_PLANNERS:
+            bad("planner", f"must be one of {LOOP_PLANNERS}")
         for name in ("relax_iterations", "relax_restarts"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
@@ -408,8 +408,8 @@ def _lookahead_steps(cfg: HorizonConfig, problem: verify.Problem) -> int:
 
 
 class _Sensor:
-    """ADS-B and one Kalman filter per intruder: the loop's only randomness and the only
-    objects that change (filterpy filters update in place)."""
+    """ADS-B and one Kalman filter per intruder: the loop's only randomness, and besides the
+    growing flight record the only objects that change (filterpy filters update in place)."""
 
     def __init__(self, mission: Mission, cfg: HorizonConfig, seed: int):
         self.mission, self.cfg, self.rng = mission, cfg, np.random.default_rng(seed)
@@ -538,13 +538,15 @@ def fly_mission(mission: Mission, cfg: HorizonConfig, seed: int = 0) -> MissionF
     return fly_missions([mission], cfg, [seed])[0]
 
 
-def fly_missions(missions: list[Mission], cfg: HorizonConfig, seeds=None) -> list[MissionFlight]:
+def fly_missions(missions: list[Mission], cfg: HorizonConfig, seeds=None, warmed: set | None = None
+                 ) -> list[MissionFlight]:
     """Fly every mission closed-loop, all in lockstep: each step's plans are made together
     (with `planner="relax"` in one batched relaxation; with "scip" one after another).
-    Mission i is seeded by seeds[i] (default i), so a flight does not depend on its batch."""
+    Mission i is seeded by seeds[i] (default i), so a flight does not depend on its batch;
+    `warmed` (see `make_plans`) may be shared by several calls."""
     seeds = list(range(len(missions))) if seeds is None else list(seeds)
     loops = [_Loop(m, cfg, s) for m, s in zip(missions, seeds, strict=True)]
-    warmed = set()
+    warmed = set() if warmed is None else warmed
     for t in range(max(m.problem.horizon for m in missions)):
         active = [lp for lp in loops if t < lp.mission.problem.horizon]
         asked = [(lp, *lp.request(t)) for lp in active]

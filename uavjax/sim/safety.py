@@ -1,6 +1,6 @@
 """Safety metrics: fly a plan against the TRUE intruder tracks and score it.
 
-Separation standards (docs/models.md, "Safety metrics"): NMAC is 500 ft horizontally and 100 ft vertically
+Separation standards (docs/models.md, "Metrics"): NMAC is 500 ft horizontally and 100 ft vertically
 at the same time; loss of DAA well clear follows DO-365 Phase I (DAIDALUS' WCV_TAUMOD
 with DMOD = HMD* = 4,000 ft, h* = 450 ft, modified tau* = 35 s, TCOA = 0). Counts are
 EVENTS: the steps at which a (UAV, intruder) pair enters the condition. In 2-D every

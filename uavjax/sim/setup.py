@@ -10,7 +10,7 @@ from .safety import SafetyConfig
 from .scenario import ScenarioConfig
 from .tracking import TrackerConfig, axis_models
 
-PLANNERS = ("straight", "relax")
+PLANNER_NAMES = ("straight", "relax")
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,8 @@ class PlannerConfig:
         def bad(name, reason):
             raise ValueError(f"planner.{name}: {reason}, got {getattr(self, name)!r}")
 
-        if self.name not in PLANNERS:
-            bad("name", f"must be one of {PLANNERS}")
+        if self.name not in PLANNER_NAMES:
+            bad("name", f"must be one of {PLANNER_NAMES}")
         if self.step < 1:
             bad("step", "must be >= 1")
         if not self.lookahead >= 0:

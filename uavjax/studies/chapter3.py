@@ -174,9 +174,10 @@ def run_chapter3(study: Chapter3Config, out_dir, seed: int = 0, progress: bool =
             # the relaxation plans every mission's step in one batch; SCIP one flight at a
             # time, each saved as soon as it is flown
             groups = [todo] if cfg.planner == "relax" and todo else [[one] for one in todo]
+            warmed = set()  # the relaxation's shapes compiled so far (not planning time)
             for group in groups:
                 bar.update(task, description=f"chapter-3 flights: {', '.join(g.name for g in group)} {m}")
-                for one, flight in zip(group, fly_missions(group, cfg, [seed] * len(group))):
+                for one, flight in zip(group, fly_missions(group, cfg, [seed] * len(group), warmed)):
                     saved[one.name, m] = {"row": score(one, flight, study.min_separation), "flight": flight.to_dict()}
                     verify.write_json_atomic(out_dir / "flights" / f"{one.name}-{m}.json", saved[one.name, m])
                     bar.advance(task)
