@@ -195,3 +195,25 @@ def test_the_relaxation_needs_no_other_module_to_load_verify_first():
             "R._response(R.config_for(p)); R.from_problem(p)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_moving_steps_drop_only_steps_no_moving_box_counts():
+    base = crossing(2, n_vehicles=2)
+    until = 6
+    p = dataclasses.replace(base, moving_boxes=tuple(dataclasses.replace(b, until=until) for b in base.moving_boxes))
+    inst = R.stack([R.from_problem(p)])
+    cut = R.config_for(p, iterations=20, restarts=1, arrival_offsets=(0, 3), moving_steps=until)
+    full = dataclasses.replace(cut, moving_steps=None)
+    a, b = (R.relax_batch(c, inst, jax.random.key(1)) for c in (cut, full))
+    np.testing.assert_allclose(a.controls, b.controls, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a.violation, b.violation, atol=1e-9)
+    # a plan through a moving box at step 3 (counted until step 4): the cut at 4 sees it
+    # exactly as the full horizon does; a cut at 2 would not (the contract: until <= cut)
+    _, moving, plan = next(x for x in hand_built() if x[0] == "moving")
+    moving = dataclasses.replace(moving, moving_boxes=(dataclasses.replace(moving.moving_boxes[0], until=4),))
+    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(moving))
+    states, controls = jnp.asarray(plan.states), jnp.asarray(plan.controls)
+    seen = [float(R.violation(R.config_for(moving, moving_steps=k), inst, states, controls)) for k in (None, 4, 2)]
+    assert seen[0] > 1 and seen[1] == seen[0] and seen[2] < seen[0]
+    with pytest.raises(ValueError, match="relax.moving_steps"):
+        R.config_for(p, moving_steps=p.horizon + 1)

@@ -50,7 +50,10 @@ class RelaxConfig:
     constraint the relaxation aims (so that the repair LP has room); penalty: (μ first,
     μ last); temperature m: (τ first, τ last) of the smooth max and the arrival sigmoid;
     spread: how far off the straight line the restarts' via points lie (× route length);
-    arrival_offsets: the candidate arrival steps, after each vehicle's earliest possible.
+    arrival_offsets: the candidate arrival steps, after each vehicle's earliest possible;
+    moving_steps: the plan steps 1..moving_steps on which moving boxes can count at all (a
+    static bound on every instance's `moving_until`, so the steps after it cost nothing;
+    None: the horizon).
     """
 
     dim: int = 2
@@ -65,6 +68,7 @@ class RelaxConfig:
     temperature: tuple[float, float] = (20.0, 0.2)
     spread: float = 0.4
     arrival_offsets: tuple[int, ...] = (0, 1, 2, 3, 5, 8)
+    moving_steps: int | None = None
 
     def __post_init__(self):
         def bad(name, reason):
@@ -82,6 +86,8 @@ class RelaxConfig:
             bad("penalty", f"must be 0 < first <= last, got {self.penalty}")
         if not 0 < self.temperature[1] <= self.temperature[0]:
             bad("temperature", f"must be first >= last > 0, got {self.temperature}")
+        if self.moving_steps is not None and not 0 <= self.moving_steps <= self.horizon:
+            bad("moving_steps", f"must lie in [0, horizon = {self.horizon}], got {self.moving_steps}")
 
 
 @jax.tree_util.register_dataclass
@@ -320,15 +326,17 @@ def _faces(below, above):
 
 def _slacks(cfg: RelaxConfig, inst: Instance, p: jax.Array):
     """Face slacks (>= 0 outside) of every box: p (C, T, d) for steps 1..T ->
-    static (C, B, T, 2d) with mask (C, B, T), moving (C, I, T, 2d) with mask (C, I, T)."""
+    static (C, B, T, 2d) with mask (C, B, T), moving (C, I, K, 2d) with mask (C, I, K) for
+    steps 1..K, K = `cfg.moving_steps` (after it no moving box counts)."""
     steps = jnp.arange(1, cfg.horizon + 1)
     lo, hi = inst.box_lo[None, :, None], inst.box_hi[None, :, None]
     pb = p[:, None]
     static = _faces(lo - pb, pb - hi)
     static_mask = inst.active[:, None, None] & inst.box_active[None, :, None] & (steps >= inst.box_from[:, None])[None]
-    mlo, mhi = inst.moving_lo[None, :, 1:], inst.moving_hi[None, :, 1:]
-    moving = _faces(mlo - pb, pb - mhi)
-    moving_mask = inst.active[:, None, None] & (inst.moving_active[:, None] & (steps <= inst.moving_until[:, None]))[None]
+    K = cfg.horizon if cfg.moving_steps is None else cfg.moving_steps
+    mlo, mhi, pm = inst.moving_lo[None, :, 1 : K + 1], inst.moving_hi[None, :, 1 : K + 1], pb[:, :, :K]
+    moving = _faces(mlo - pm, pm - mhi)
+    moving_mask = inst.active[:, None, None] & (inst.moving_active[:, None] & (steps[:K] <= inst.moving_until[:, None]))[None]
     return static, static_mask, moving, moving_mask
 
 
@@ -551,7 +559,8 @@ def scenario_config(setup: Setup) -> RelaxConfig:
     try:
         return RelaxConfig(dim=cfg.dim, dt=cfg.dt * pl.step, horizon=plan_horizon(cfg, pl.step), vehicle=cfg.vehicle,
                            iterations=pl.iterations, restarts=pl.restarts, learning_rate=pl.learning_rate,
-                           margin=pl.margin, arrival_offsets=tuple(pl.arrival_offsets))
+                           margin=pl.margin, arrival_offsets=tuple(pl.arrival_offsets),
+                           moving_steps=lookahead_steps(cfg, pl.step, pl.lookahead))  # = from_scenario's until
     except ValueError as e:
         raise ValueError(str(e).replace("relax.", "planner.", 1)) from None
 
