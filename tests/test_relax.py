@@ -217,3 +217,13 @@ def test_moving_steps_drop_only_steps_no_moving_box_counts():
     assert seen[0] > 1 and seen[1] == seen[0] and seen[2] < seen[0]
     with pytest.raises(ValueError, match="relax.moving_steps"):
         R.config_for(p, moving_steps=p.horizon + 1)
+
+
+def test_without_formations_the_formation_terms_drop_out():
+    p = crossing(1, n_vehicles=2)  # no formation
+    inst = R.stack([R.from_problem(p)])
+    on = R.config_for(p, iterations=20, restarts=1, arrival_offsets=(0, 3))
+    off = dataclasses.replace(on, formation=False)
+    a, b = (R.relax_batch(c, inst, jax.random.key(2)) for c in (on, off))
+    np.testing.assert_array_equal(a.controls, b.controls)
+    np.testing.assert_array_equal(a.violation, b.violation)

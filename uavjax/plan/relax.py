@@ -53,7 +53,8 @@ class RelaxConfig:
     arrival_offsets: the candidate arrival steps, after each vehicle's earliest possible;
     moving_steps: the plan steps 1..moving_steps on which moving boxes can count at all (a
     static bound on every instance's `moving_until`, so the steps after it cost nothing;
-    None: the horizon).
+    None: the horizon); formation: whether any instance may hold a formation (False drops
+    the formation's terms, which `planner=relax` does for families without formations).
     """
 
     dim: int = 2
@@ -69,6 +70,7 @@ class RelaxConfig:
     spread: float = 0.4
     arrival_offsets: tuple[int, ...] = (0, 1, 2, 3, 5, 8)
     moving_steps: int | None = None
+    formation: bool = True
 
     def __post_init__(self):
         def bad(name, reason):
@@ -382,8 +384,9 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
     if i.size:
         gap = jnp.max(jnp.abs(p[i] - p[j]), -1) - inst.separation
         coupled.append(jnp.max(jnp.where((inst.active[i] & inst.active[j])[:, None], -gap, 0.0)))
-    off = jnp.max(jnp.abs(p - p[:1] - inst.formation[:, None]), -1) - inst.formation_tolerance  # (C, T)
-    coupled.append(jnp.max(jnp.where(inst.active[:, None] & inst.formation_on[None, 1:], off, 0.0)))
+    if cfg.formation:
+        off = jnp.max(jnp.abs(p - p[:1] - inst.formation[:, None]), -1) - inst.formation_tolerance  # (C, T)
+        coupled.append(jnp.max(jnp.where(inst.active[:, None] & inst.formation_on[None, 1:], off, 0.0)))
     return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
 
 
@@ -417,9 +420,10 @@ def _loss(cfg: RelaxConfig, inst: Instance, w: jax.Array, arrive: jax.Array, mu,
     if i.size:
         dist = jnp.sqrt(jnp.square(p[i] - p[j]) + 1e-6) - inst.separation
         pen += jnp.sum((inst.active[i] & inst.active[j])[:, None] * hinge(m - _smooth_max(dist, tau)))
-    form_margin = jnp.minimum(m, inst.formation_tolerance / 2)
-    off = jnp.abs(p - p[:1] - inst.formation[:, None]) - inst.formation_tolerance + form_margin
-    pen += jnp.sum((on & inst.formation_on[None, 1:])[..., None] * hinge(off))
+    if cfg.formation:
+        form_margin = jnp.minimum(m, inst.formation_tolerance / 2)
+        off = jnp.abs(p - p[:1] - inst.formation[:, None]) - inst.formation_tolerance + form_margin
+        pen += jnp.sum((on & inst.formation_on[None, 1:])[..., None] * hinge(off))
     hold = (on & (steps[None] >= arrive[:, None]))[..., None]
     pen += jnp.sum(hold * hinge(jnp.abs(p - inst.goal[:, None]) - lim.goal_tolerance + m))
     fuel = inst.fuel_weight * jnp.sum(on[..., None] * jnp.sqrt(jnp.square(f) + 1e-6))
@@ -560,7 +564,8 @@ def scenario_config(setup: Setup) -> RelaxConfig:
         return RelaxConfig(dim=cfg.dim, dt=cfg.dt * pl.step, horizon=plan_horizon(cfg, pl.step), vehicle=cfg.vehicle,
                            iterations=pl.iterations, restarts=pl.restarts, learning_rate=pl.learning_rate,
                            margin=pl.margin, arrival_offsets=tuple(pl.arrival_offsets),
-                           moving_steps=lookahead_steps(cfg, pl.step, pl.lookahead))  # = from_scenario's until
+                           moving_steps=lookahead_steps(cfg, pl.step, pl.lookahead),  # = from_scenario's until
+                           formation=cfg.formation != "none")
     except ValueError as e:
         raise ValueError(str(e).replace("relax.", "planner.", 1)) from None
 
