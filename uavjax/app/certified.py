@@ -65,7 +65,7 @@ def certify_one(problem: verify.Problem, guess: verify.Plan, limits: verify.Limi
     bounds = [r["bound"] for r in runs.values() if r["bound"] is not None]
     bound = max(bounds) if bounds else None
     cost = float(exact.cost) if feasible else None
-    gap = None if cost is None else verify.relative_gap(cost, bound)
+    gap = verify.relative_gap(cost, bound)  # None without a feasible plan or a bound
     infeasible = any(r["status"] == "infeasible" for r in runs.values())
     return {
         "vehicles": len(problem.vehicles),
