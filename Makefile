@@ -1,24 +1,31 @@
-# The two commands of the README. Each creates its own virtual environment in .venv.
+# The two commands of the README. Each creates its own virtual environment in .venv;
+# `test` also installs the optional extras (Ray, the Ray and Slurm launchers) so that
+# their tests run.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
 
 .PHONY: run test bench clean
 
-$(STAMP): pyproject.toml
+$(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet ".[test]"
-	touch $(STAMP)
 
-run: $(STAMP)
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet ".[test,ray,slurm]"
+	touch $@ $(VENV)/.installed
+
+run: $(VENV)/.installed
 	$(BIN)/uavjax eval $(ARGS)
 
-test: $(STAMP)
+test: $(VENV)/.installed-test
 	$(BIN)/pytest
 
-bench: $(STAMP)
+bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.tracking
 	$(BIN)/python -m uavjax.bench.eval
 	$(BIN)/python -m uavjax.bench.verify
@@ -27,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python -m uavjax.bench.proofs
 	$(BIN)/python -m uavjax.bench.grid
 	$(BIN)/python -m uavjax.bench.horizon
+	$(BIN)/python -m uavjax.bench.certify
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -61,6 +62,10 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
         ("n_scenarios=0", "n_scenarios: must be >= 1"),
         ("study=nope", "study: must be one of ('ch3_formations', 'ch4'), got 'nope'"),
         ("planner.iterations=0", "planner.iterations: must be >= 1, got 0"),
+        ("verify.sample=some", "verify.sample: must be 'all' or an integer >= 0, got 'some'"),
+        ("verify.sample=-1", "verify.sample: must be 'all' or an integer >= 0, got -1"),
+        ("verify.backend=slurm", "verify.backend: must be one of ('serial', 'pool', 'ray'), got 'slurm'"),
+        ("verify.path=hot", "verify.path: must be one of ('warm', 'cold'), got 'hot'"),
     ],
 )
 def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
@@ -90,6 +95,54 @@ def test_multirun_sweeps(tmp_path):
     summaries = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in (0, 1)]
     assert [s["seed"] for s in summaries] == [0, 1]
     assert summaries[0]["uavs"] != summaries[1]["uavs"] or summaries[0]["nmac_events"] != summaries[1]["nmac_events"]
+    assert json.loads((sweep / "0" / "status.json").read_text())["state"] == "done"
+    check_report(sweep, summaries)
+
+
+def test_wilson_interval_by_hand():
+    from uavjax.app.sweeps import wilson
+
+    # 2 of 10: p = 0.2, z = 1.96: (p + z²/2n) / (1 + z²/n) = 0.28326, half-width 0.22658
+    assert wilson(2, 10) == pytest.approx((0.05668, 0.50984), abs=5e-5)
+    assert wilson(0, 50)[0] == 0 and wilson(0, 50)[1] == pytest.approx(3.8415 / 53.8415, abs=1e-4)  # z²/(n+z²)
+    assert all(math.isnan(x) for x in wilson(0, 0))
+
+
+def check_report(sweep, summaries):
+    """`uavjax report` on a two-run sweep over seed, and a third run that died."""
+    from uavjax.app.sweeps import wilson
+
+    dead = sweep / "9"
+    (dead / ".hydra").mkdir(parents=True)
+    (dead / ".hydra" / "overrides.yaml").write_text((sweep / "0" / ".hydra" / "overrides.yaml").read_text())
+    (dead / "status.json").write_text(json.dumps({"state": "running", "pid": 2**22 + 12345, "host": os.uname().nodename,
+                                                  "started": 0}))
+    proc = subprocess.run([sys.executable, "-m", "uavjax", "report", str(sweep)], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr
+    with open(sweep / "report.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["seed"], r["state"]) for r in rows] == [("0", "done"), ("1", "done"), ("0", "failed")]
+    for row, s in zip(rows, summaries):
+        n, k = s["n_scenarios"], s["scenarios_with_nmac"]
+        assert int(row["scenarios"]) == n and float(row["nmac_rate"]) == pytest.approx(k / n, abs=1e-6)
+        assert (float(row["nmac_low"]), float(row["nmac_high"])) == pytest.approx(wilson(k, n), abs=1e-6)
+        assert float(row["separation_p50_m"]) == pytest.approx(s["min_horizontal_separation_m"]["median"], rel=1e-4)
+    assert "is gone" in rows[2]["reason"]
+    assert (sweep / "report-seed.png").stat().st_size > 10_000
+    md = (sweep / "report.md").read_text()
+    assert "![report-seed.png](report-seed.png)" in md and "failed" in md
+
+
+def test_multirun_on_a_local_ray(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher")
+    sweep = tmp_path / "sweep"
+    args = ["-m", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
+            "+hydra.launcher.ray.init.include_dashboard=false", *SMALL, "seed=0,1", f"hydra.sweep.dir={sweep}"]
+    proc = uavjax_eval(*args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    summaries = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in (0, 1)]
+    assert [s["seed"] for s in summaries] == [0, 1] and all(s["n_scenarios"] == 40 for s in summaries)
 
 
 def test_validate_names_the_bad_field_and_exits_3(tmp_path):
@@ -193,29 +246,34 @@ def test_certify_exit_codes_and_certificate(tmp_path):
         assert "Traceback" not in r.stderr
 
 
-def test_relax_planner_certifies_a_sample_and_resumes(tmp_path):
+def test_relax_planner_certifies_its_plans_across_chunks_and_resumes(tmp_path):
     import verify
+    from uavjax.app.certified import certify_plan
 
     args = ["planner=relax", "planner.step=3", "planner.lookahead=15", "planner.iterations=30", "planner.restarts=1",
-            "n_scenarios=6", "scenario.horizon=30", "scenario.airspace=[900,900,300]", "scenario.n_uavs=[1,2]",
-            "scenario.n_intruders=[0,2]", "scenario.box_size=[60,150]", "verify.sample=2", "verify.time_limit=20",
-            "plot=false", "progress=false", "hydra.run.dir=run"]
+            "n_scenarios=6", "chunk_size=4", "scenario.horizon=30", "scenario.airspace=[900,900,300]",
+            "scenario.n_uavs=[1,2]", "scenario.n_intruders=[0,2]", "scenario.box_size=[60,150]", "verify.sample=5",
+            "verify.time_limit=20", "verify.workers=2", "plot=false", "progress=false", "hydra.run.dir=run"]
     proc = uavjax_eval(*args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     run = tmp_path / "run"
     with open(run / "scenarios.csv") as f:
         rows = list(csv.DictReader(f))
     assert all(r["relax_cost"] and r["relax_violation"] for r in rows)
-    assert [bool(r["scip_cold_s"]) for r in rows] == [True, True, False, False, False, False]
+    assert [bool(r["certificate"]) for r in rows] == [True] * 5 + [False]  # 5 plans, from both chunks
     summary = json.loads((run / "summary.json").read_text())
     assert summary["planner"] == "relax" and summary["planner_settings"]["step"] == 3
-    sample = summary["certified_sample"]
-    assert sample["n"] == 2 and sample["solved_cold"] == 2
+    cert = summary["certification"]
+    assert cert["n"] == 5 and cert["path"] == "warm" and cert["run"]["workers"] == 2
+    assert sum(cert["verdicts"].values()) == 5 and cert["verdicts"]["failed"] == 0
     results = sorted((run / "certify").glob("*.result.json"))
-    assert len(results) == 2 and len(list((run / "certify").glob("*.bundle.json"))) == 2
-    for path in results:
+    assert len(results) == 5 and len(list((run / "certify").glob("*.bundle.json"))) == 5
+    limits = verify.Limits(time_limit=20.0, gap=1e-4)
+    for path in results[:2]:  # the worker's record is what certify_plan gives here, and `uavjax certify` reads the bundle
         record = json.loads(path.read_text())
-        problem, plan = verify.load_bundle(path.parent / record["bundle"])  # `uavjax certify` input as is
+        problem, plan = verify.load_bundle(path.parent / record["bundle"])
+        here = certify_plan(problem, plan, limits)
+        assert record["verdict"] == here["verdict"] == rows[record["index"]]["certificate"]
         assert verify.check(problem, plan).feasible == record["relax_exact_feasible"]
         if record["repaired_feasible"]:
             assert record["repaired_cost"] >= record["bound"] - 1e-6
@@ -223,4 +281,5 @@ def test_relax_planner_certifies_a_sample_and_resumes(tmp_path):
     again = uavjax_eval(*args, cwd=tmp_path)
     assert again.returncode == 0, again.stderr
     assert [p.stat().st_mtime_ns for p in results] == stamps  # finished certificates are reused
-    assert json.loads((run / "summary.json").read_text())["certified_sample"] == sample
+    cert_again = json.loads((run / "summary.json").read_text())["certification"]
+    assert cert_again["run"]["reused"] == 5 and cert_again["verdicts"] == cert["verdicts"]

@@ -306,6 +306,10 @@ def test_detour_plan_is_proven_suboptimal():
     cert = verify.certify(SMALL, detour, verify.Limits(gap=1e-4))
     assert cert.feasibility.feasible and cert.verdict == "suboptimal" and cert.exit_code == 1
     assert cert.gap > 1e-4 and cert.better_cost < cert.cost
+    # stopped after the root node, before proving the optimum: SCIP's cheaper plan proves it
+    early = verify.certify(SMALL, detour, verify.Limits(gap=1e-4, node_limit=1))
+    assert early.solution.status == "node_limit" and early.verdict == "suboptimal" and "cheaper exists" in early.reason
+    assert verify.relative_gap(early.cost, early.better_cost) > 0.25
 
 
 def test_goal_out_of_reach_is_infeasible_with_a_reason():

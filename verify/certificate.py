@@ -29,8 +29,9 @@ class Certificate:
     """The answer for one plan.
 
     verdict: certified (exactly feasible, gap <= limits.gap) | violated | infeasible (no
-    plan exists) | suboptimal (feasible, proven farther than limits.gap from the optimum)
-    | undecided (feasible, the limits ran out first); exit_code: 0 / 1 / 1 / 1 / 2.
+    plan exists) | suboptimal (feasible, proven farther than limits.gap from the optimum:
+    SCIP proved the optimum, or found an exactly feasible plan cheaper by more than that) |
+    undecided (feasible, the limits ran out first); exit_code: 0 / 1 / 1 / 1 / 2.
     feasibility: the exact check of the plan; cost: its exact cost (None if infeasible);
     bound: SCIP's lower bound on the optimum; gap: `relative_gap(cost, bound)`; solution: the
     SCIP run; better: SCIP's better plan, repaired and exactly checked, when it found one.
@@ -116,13 +117,15 @@ class Certificate:
         return json.dumps(self.to_dict(problem), allow_nan=False, indent=1)
 
 
-def certify(problem: Problem, plan: Plan, limits: Limits | None = None, formulation: Formulation = TIGHT) -> Certificate:
-    """Exact feasibility of `plan`, then a SCIP run warm-started with it for the bound
-    (limits default to `Limits()`)."""
+def certify(problem: Problem, plan: Plan, limits: Limits | None = None, formulation: Formulation = TIGHT,
+            warm: bool = True) -> Certificate:
+    """Exact feasibility of `plan`, then a SCIP run for the bound, warm-started with the
+    plan when it is feasible (`warm=False`: cold, as if SCIP had never seen it); limits
+    default to `Limits()`."""
     limits = Limits() if limits is None else limits
     feas = check(problem, plan)
     milp = build(problem, formulation)
-    start = plan if feas.feasible else None
+    start = plan if feas.feasible and warm else None
     solution = solve(milp, limits, start=start)
     if solution.status == "infeasible":
         return Certificate("infeasible", feas, None, None, None, solution, limits, formulation,
@@ -140,10 +143,15 @@ def certify(problem: Problem, plan: Plan, limits: Limits | None = None, formulat
                            reason=f"{len(feas.violations)} constraint(s) broken")
     cost = feas.cost
     gap = relative_gap(cost, bound)
+    # the optimum costs at most what the better plan costs: farther than that is proven too
+    behind = relative_gap(cost, better_cost) if better_cost is not None else None
     if gap is not None and gap <= limits.gap + 1e-9:
         verdict, reason = "certified", ""
     elif solution.status == "optimal":
         verdict, reason = "suboptimal", f"proven gap {gap:.3e} > requested {limits.gap:g}"
+    elif behind is not None and behind > limits.gap + 1e-9:
+        verdict, reason = "suboptimal", (f"a plan {behind:.3e} cheaper exists (the certificate's better plan) > "
+                                         f"requested {limits.gap:g}")
     else:
         at = "before proving any bound" if gap is None else f"at gap {gap:.3e}"
         verdict, reason = "undecided", f"SCIP stopped ({solution.status}) {at}"

@@ -1,6 +1,7 @@
 """The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps),
-`uavjax validate PROBLEM.json [PLAN.json]`, `uavjax certify PLAN.json --problem PROBLEM.json [--proof DIR]`
-and `uavjax check-proof DIR --problem PROBLEM.json`."""
+`uavjax validate PROBLEM.json [PLAN.json]`, `uavjax certify PLAN.json --problem PROBLEM.json [--proof DIR]`,
+`uavjax certify-batch DIR`, `uavjax report DIR...`, `uavjax check-proof DIR --problem PROBLEM.json`
+and `uavjax grid plan|certify MAP`."""
 
 from __future__ import annotations
 
@@ -22,6 +23,15 @@ commands:
                      certified, 1 violated / infeasible / suboptimal, 2 undecided
                      within the limits, 3 bad input (certify --help for options);
                      --proof DIR also writes a VIPR proof of the bound
+  certify-batch DIR|BUNDLE...
+                     certify every bundle (a folder's *.bundle.json): serially, on
+                     a local process pool (default) or on Ray; one result file per
+                     plan as it comes, a rerun resumes; exit 0 only when every plan
+                     is certified (certify-batch --help for options)
+  report RUN_DIR|MULTIRUN_DIR...
+                     one table of a whole sweep: a row per combination of the swept
+                     overrides, rates with 95 % Wilson intervals; report.csv,
+                     report.md and its figures in the first directory
   check-proof DIR --problem PROBLEM.json
                      re-check a proof in exact rational arithmetic, no solver:
                      VALID and the proven bounds (exit 0), or the first reason it
@@ -112,6 +122,116 @@ def certify(args: list[str]) -> None:
                   f"{proof.gap:.3g}; {len(proof.parts)} part(s), {proof.nodes} nodes, {proof.seconds:.1f} s)",
                   file=sys.stderr if a.json else sys.stdout)
     raise SystemExit(cert.exit_code)
+
+
+def certify_batch(args: list[str]) -> None:
+    """`uavjax certify-batch DIR|BUNDLE...`: exit 0 every plan certified, else the worst
+    of 1 (violated / infeasible / suboptimal), 2 (undecided), 3 (a bundle that could not
+    be certified: unreadable, or its worker died twice)."""
+    from .certified import PATHS
+    from .workers import BACKENDS
+
+    parser = _Parser(prog="uavjax certify-batch",
+                     description="Certify every plan of a folder of bundles, serially, on a process pool or on Ray.")
+    parser.add_argument("bundles", nargs="+", help="folders (their *.bundle.json files) or bundle files")
+    parser.add_argument("--time-limit", type=float, default=60.0, help="seconds for SCIP per plan (default 60)")
+    parser.add_argument("--gap", type=float, default=1e-4, help="relative gap that counts as optimal (default 1e-4)")
+    parser.add_argument("--path", choices=PATHS, default="warm",
+                        help="SCIP warm-started from the repaired plan (default) or cold")
+    parser.add_argument("--backend", choices=BACKENDS, default="pool", help="where the jobs run (default pool)")
+    parser.add_argument("--workers", type=int, default=0, help="processes or Ray CPUs (default 0: every CPU)")
+    parser.add_argument("--ray-address", default="", help="'auto': the running Ray cluster; default: a local one")
+    parser.add_argument("--no-resume", action="store_true", help="certify again even where a result file exists")
+    parser.add_argument("--out", metavar="CSV", help="the table of every plan (default: certificates.csv in the "
+                        "first folder)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    a = parser.parse_args(args)
+    import verify
+
+    from .certified import certify_bundles, counts_line, result_tag, summarise
+    from .workers import Backend
+
+    bundles = []
+    for name in a.bundles:
+        p = Path(name)
+        if p.is_dir():
+            bundles += sorted(p.glob("*.bundle.json"))
+        elif p.is_file():
+            bundles.append(p)
+        else:
+            parser.error(f"{name}: no such file or folder")
+    if not bundles:
+        parser.error(f"{' '.join(a.bundles)}: no *.bundle.json files")
+    try:
+        limits = verify.Limits(time_limit=a.time_limit, gap=a.gap)
+        backend = Backend(a.backend, a.workers, a.ray_address)
+    except ValueError as e:
+        parser.error(str(e))
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("certify"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[note]}"),
+                  TimeRemainingColumn(), console=console, disable=a.quiet) as bar:
+        task = bar.add_task("certify", total=len(bundles), note="")
+        try:
+            records, run = certify_bundles(bundles, limits, a.path, backend, result_tag(limits, a.path),
+                                           lambda c: bar.update(task, completed=sum(c.values()), note=counts_line(c)),
+                                           resume=not a.no_resume)
+        except ValueError as e:  # the backend could not start (Ray missing)
+            print(f"uavjax certify-batch: {e}", file=sys.stderr)
+            raise SystemExit(3)
+    console = Console()  # the result on stdout; the progress was on stderr
+    _print_batch(records, run, summarise(records, run), console)
+    out = Path(a.out) if a.out else (bundles[0].parent / "certificates.csv")
+    from ..records import write_csv
+
+    columns = ("bundle", "verdict", "reason", "repaired_cost", "bound", "gap", "better_cost", "scip_status",
+               "repair_s", "scip_s", "time_s")
+    write_csv(out, [{k: r.get(k, "") for k in columns} for r in records])
+    console.print(f"table: {out}")
+    codes = [3 if r["verdict"] == "failed" else verify.VERDICTS[r["verdict"]] for r in records]
+    raise SystemExit(max(codes))
+
+
+def _print_batch(records, run, summary, console, listed: int = 20) -> None:
+    from rich.table import Table
+
+    v = summary["verdicts"]
+    t = Table(title=f"uavjax certify-batch: {summary['n']} plans, {summary['path'] or '-'} SCIP on {run['backend']} "
+                    f"({run['workers']} worker{'s' if run['workers'] > 1 else ''})")
+    t.add_column("")
+    t.add_column("plans", justify="right")
+    for name, n in v.items():
+        if n:
+            t.add_row(name, str(n))
+    t.add_row("reused / computed", f"{run['reused']} / {run['computed']}")
+    if summary["median_gap"] is not None:
+        t.add_row("gap median / max", f"{summary['median_gap']:.2%} / {summary['max_gap']:.2%}")
+    t.add_row("wall time", f"{run['wall_s']:.1f} s")
+    console.print(t)
+    odd = [r for r in records if r["verdict"] != "certified"]
+    for r in odd[:listed]:
+        console.print(f"  {r['bundle']}: {r['verdict']}" + (f" ({r['reason']})" if r.get("reason") else ""))
+    if len(odd) > listed:
+        console.print(f"  ... and {len(odd) - listed} more (see the table)")
+
+
+def report(args: list[str]) -> None:
+    """`uavjax report RUN_DIR|MULTIRUN_DIR...`: exit 0, 3 when nothing is a run."""
+    parser = _Parser(prog="uavjax report", description="One table of a whole sweep of uavjax eval runs.")
+    parser.add_argument("dirs", nargs="+", help="run directories, or multirun directories holding them")
+    parser.add_argument("--out", metavar="DIR", help="where report.csv, report.md and the figures go (default: the "
+                        "first directory)")
+    parser.add_argument("--no-plot", action="store_true", help="no figures")
+    a = parser.parse_args(args)
+    from .sweeps import SweepError, report_sweep
+
+    try:
+        report_sweep([Path(d) for d in a.dirs], Path(a.out) if a.out else None, plot=not a.no_plot)
+    except SweepError as e:
+        print(f"uavjax report: {e}", file=sys.stderr)
+        raise SystemExit(3)
 
 
 def check_proof(args: list[str]) -> None:
@@ -254,6 +374,10 @@ def main(argv: list[str] | None = None) -> None:
         validate(args)
     elif command == "certify":
         certify(args)
+    elif command == "certify-batch":
+        certify_batch(args)
+    elif command == "report":
+        report(args)
     elif command == "check-proof":
         check_proof(args)
     elif command == "grid":

@@ -87,12 +87,19 @@ def to_static(cls: type, node: Any):
 
 @dataclass
 class VerifySchema:
-    """`verify.*` of `uavjax eval`: how many plans (the first `sample` scenarios) SCIP
-    certifies, cold and warm-started, each solve within `time_limit` s, to `gap`."""
+    """`verify.*` of `uavjax eval`: which plans SCIP certifies (`sample`: those of the first
+    N scenarios, or "all"), each within `time_limit` s to `gap`, warm-started from the
+    repaired plan or cold (`path`), on `backend` (serial | pool | ray) with `workers`
+    processes or Ray CPUs (0: every CPU); `ray_address`: "auto" joins the running Ray
+    cluster, "" starts a local one."""
 
-    sample: int = 16
+    sample: Any = 16
     time_limit: float = 20.0
     gap: float = 1e-4
+    path: str = "warm"
+    backend: str = "pool"
+    workers: int = 0
+    ray_address: str = ""
 
 
 @dataclass

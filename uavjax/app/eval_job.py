@@ -5,14 +5,14 @@ is padded, never recompiled). Each finished chunk is written atomically to
 `chunks/` in the Hydra run directory, so an interrupted run loses nothing: rerun with
 the same `hydra.run.dir` and the finished chunks are reused. At the end the job writes
 `scenarios.csv` (one row per scenario), `summary.json`, `eval.png` and, with
-planner=relax, the certified sample in `certify/` and `certify.png`.
+planner=relax, the certified plans (`verify.sample`: the first N or all) in `certify/` and
+`certify.png`; `status.json` says whether the run is running, done, interrupted or failed.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 import math
@@ -24,13 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
+import verify
 from verify import write_atomic
 
+from ..records import fingerprint, job_status
 from ..sim.adsb import RecordingError
 from ..sim.safety import SafetyConfig
 from ..sim.scenario import ScenarioConfig
 from . import certified
 from .config import VerifySchema, conf_dir, fail, register, to_static
+from .workers import Backend
 
 
 def build_setup(cfg):
@@ -58,7 +61,7 @@ def build_setup(cfg):
         for name in ("n_scenarios", "chunk_size"):
             if cfg[name] < 1:
                 raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
-        verify_limits(cfg.verify)
+        certification(cfg.verify)
         study_settings(cfg)
         if scenario.family == "replay":
             recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
@@ -80,18 +83,48 @@ def study_settings(cfg):
     return study, to_static(study.config, cfg[study.key])
 
 
-def verify_limits(node=None):
-    """The SCIP limits of `verify.*` (default: VerifySchema's; checked: errors name the field)."""
-    import verify
+@dataclass(frozen=True)
+class Certification:
+    """What `verify.*` asks of a run: certify the plans of its first `sample` scenarios
+    (None: all), each within `limits`, by `path` (warm | cold), on `backend`."""
+
+    sample: int | None
+    limits: verify.Limits
+    path: str
+    backend: Backend
+
+    def count(self, n_scenarios: int) -> int:
+        return n_scenarios if self.sample is None else min(self.sample, n_scenarios)
+
+    @property
+    def tag(self) -> str:
+        return certified.result_tag(self.limits, self.path)
+
+
+def certification(node=None) -> Certification:
+    """`verify.*` (default: VerifySchema's), checked: errors name the field."""
+    import importlib.util
 
     node = VerifySchema() if node is None else node
-    if node.sample < 0:
-        raise ValueError(f"verify.sample: must be >= 0, got {node.sample}")
+    sample = node.sample
+    if sample == "all":
+        sample = None
+    elif isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
+        raise ValueError(f"verify.sample: must be 'all' or an integer >= 0, got {sample!r}")
     if not node.time_limit > 0:
         raise ValueError(f"verify.time_limit: must be > 0 s, got {node.time_limit}")
     if not node.gap >= 0:
         raise ValueError(f"verify.gap: must be >= 0, got {node.gap}")
-    return verify.Limits(time_limit=float(node.time_limit), gap=float(node.gap))
+    if node.path not in certified.PATHS:
+        raise ValueError(f"verify.path: must be one of {certified.PATHS}, got {node.path!r}")
+    try:
+        backend = Backend(node.backend, node.workers, node.ray_address)
+    except ValueError as e:
+        raise ValueError(f"verify.{e}") from None
+    if backend.name == "ray" and importlib.util.find_spec("ray") is None:
+        raise ValueError("verify.backend: 'ray' needs Ray, which is not installed: pip install 'uavjax[ray]'")
+    limits = verify.Limits(time_limit=float(node.time_limit), gap=float(node.gap))
+    return Certification(sample, limits, node.path, backend)
 
 
 def run_hydra(args: list[str], config_dir: str) -> None:
@@ -114,26 +147,22 @@ def run(cfg) -> dict:
     setup = build_setup(cfg)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     selected = study_settings(cfg)
-    if selected is not None:
-        study, settings = selected
-        return study.run(settings, out_dir, cfg.seed, cfg.progress, cfg.plot)
-    return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
-                        cfg.plot_scenarios, cfg.resume, cfg.verify.sample, verify_limits(cfg.verify))
+    with job_status(out_dir):
+        if selected is not None:
+            study, settings = selected
+            return study.run(settings, out_dir, cfg.seed, cfg.progress, cfg.plot)
+        return evaluate_run(setup, cfg.n_scenarios, cfg.seed, out_dir, cfg.chunk_size, cfg.progress, cfg.plot,
+                            cfg.plot_scenarios, cfg.resume, certification(cfg.verify))
 
 
-CHUNK_FORMAT = 2  # the arrays a chunk file holds (2: the metric `reached_goal_step`)
-
-
-def _fingerprint(*identity) -> str:
-    """Names the chunks of one configuration, so a resumed run never mixes in another's."""
-    return hashlib.sha1("|".join(map(repr, identity)).encode()).hexdigest()[:10]
+CHUNK_FORMAT = 3  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written)
 
 
 @dataclass(frozen=True)
 class RunFiles:
     """Where one run's pieces live, named by a fingerprint of what computes them: chunks of
-    `chunk` scenarios, the first `n_plot` scenarios kept for the figure, the first
-    `n_certify` plans written as bundles for the certified sample."""
+    `chunk` scenarios, the first `n_plot` scenarios kept for the figure, the plans of the
+    first `n_certify` scenarios written as bundles, each by its chunk, to be certified."""
 
     out_dir: Path
     n_scenarios: int
@@ -146,12 +175,14 @@ class RunFiles:
     def of(cls, setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int, n_plot: int, certify: int):
         chunk = min(chunk_size, n_scenarios)
         n_plot = min(n_plot, chunk)
-        n_certify = min(certify, chunk) if setup.planner.name == "relax" else 0
-        return cls(out_dir, n_scenarios, chunk, n_plot, n_certify, _fingerprint(setup, seed, chunk, max(n_plot, n_certify), CHUNK_FORMAT))
+        n_certify = min(certify, n_scenarios) if setup.planner.name == "relax" else 0
+        return cls(out_dir, n_scenarios, chunk, n_plot, n_certify,
+                   fingerprint(setup, seed, chunk, n_plot, n_certify, CHUNK_FORMAT))
 
     @property
     def n_keep(self) -> int:
-        return max(self.n_plot, self.n_certify)
+        """Scenarios each chunk hands back whole: for the figure (chunk 0) and the bundles."""
+        return max(self.n_plot, min(self.n_certify, self.chunk))
 
     @property
     def starts(self) -> list[int]:
@@ -168,23 +199,26 @@ class RunFiles:
     def chunk_path(self, start: int) -> Path:
         return self.chunk_dir / f"chunk-{self.tag}-{start:09d}.npz"
 
-    @property
-    def bundles(self) -> list[Path]:
-        return certified.bundle_paths(self.certify_dir, self.tag, range(self.n_certify))
+    def bundles(self, start: int = 0, stop: int | None = None) -> list[Path]:
+        """The bundles of scenarios start .. stop-1 that are certified (default: all)."""
+        stop = self.n_certify if stop is None else min(stop, self.n_certify)
+        return certified.bundle_paths(self.certify_dir, self.tag, range(start, stop))
 
 
 def _bar(console, label: str, unit: str, progress: bool):
+    """A progress bar; its task's `note` field is shown after the count."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(unit), TimeRemainingColumn(),
-                    console=console, disable=not progress)
+    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
+                    TextColumn("{task.fields[note]}"), TimeRemainingColumn(), console=console, disable=not progress)
 
 
 def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tuple[list[dict], dict]:
     """Every chunk's results (flat numpy arrays: m_ metrics, n_ sizes, p_ plan summaries,
     and in chunk 0 the s_ scenarios and f_states flights kept for the figure), each
     computed by ONE compiled function and saved as soon as it is, or loaded when saved;
-    chunk 0 also writes the certified sample's bundles. `done(n)` after each chunk.
+    a chunk writes the bundles of its plans to certify before it is saved, so a saved
+    chunk means its bundles exist. `done(n)` after each chunk.
     Returns (parts, timing)."""
     import jax
 
@@ -215,9 +249,10 @@ def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tup
                 scenario, flight, _ = keep
                 part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items()})
                 part["f_states"] = flight.states[: files.n_plot]
-                if files.n_certify:  # before the chunk: a saved chunk 0 means its bundles exist
-                    files.certify_dir.mkdir(exist_ok=True)
-                    certified.write_bundles(setup, keep, files.bundles)
+            bundles = files.bundles(start, start + files.chunk)
+            if bundles:
+                files.certify_dir.mkdir(exist_ok=True)
+                certified.write_bundles(setup, keep, bundles)
             write_atomic(path, lambda f, part=part: np.savez(f, **part))
             parts.append(part)
         done(min(start + files.chunk, files.n_scenarios))
@@ -225,26 +260,29 @@ def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tup
 
 
 def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int = 1024, progress: bool = True,
-                 plot: bool = True, plot_scenarios: int = 4, resume: bool = True, certify: int = 16,
-                 limits=None) -> dict:
+                 plot: bool = True, plot_scenarios: int = 4, resume: bool = True,
+                 certify: Certification | None = None) -> dict:
     """Evaluate scenarios 0 .. n_scenarios-1 of `seed` into `out_dir`: compute the chunks,
-    certify (planner=relax) the first `certify` plans (at most one chunk) within `limits`,
+    certify (planner=relax) the plans `certify` asks for (default: `certification()`'s),
     report; returns the summary."""
     from rich.console import Console
 
-    files = RunFiles.of(setup, n_scenarios, seed, out_dir, chunk_size, plot_scenarios if plot else 0, certify)
+    certify = certify or certification()
+    files = RunFiles.of(setup, n_scenarios, seed, out_dir, chunk_size, plot_scenarios if plot else 0,
+                        certify.count(n_scenarios))
     console = Console(stderr=True)
-    parts, records = [], []
+    parts, records, run = [], [], None
     try:
         with _bar(console, "eval", "scenarios", progress) as bar:
-            task = bar.add_task("eval", total=n_scenarios)
+            task = bar.add_task("eval", total=n_scenarios, note="")
             parts, timing = compute_chunks(setup, files, seed, resume, lambda n: bar.update(task, completed=n))
         if files.n_certify:
-            limits = limits or verify_limits()
             with _bar(console, "certify", "plans (SCIP)", progress) as bar:
-                task = bar.add_task("certify", total=files.n_certify)
-                records = certified.certify_sample(files.bundles, limits, _fingerprint(limits),
-                                                   lambda n: bar.update(task, completed=n), resume)
+                task = bar.add_task("certify", total=files.n_certify, note="")
+                show = lambda counts: bar.update(task, completed=sum(counts.values()),
+                                                 note=certified.counts_line(counts))
+                records, run = certified.certify_bundles(files.bundles(), certify.limits, certify.path,
+                                                         certify.backend, certify.tag, show, resume)
     except KeyboardInterrupt:
         saved = len(list(files.chunk_dir.glob(f"chunk-{files.tag}-*.npz")))
         console.print(
@@ -252,11 +290,11 @@ def evaluate_run(setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: 
             f"certificate in {files.certify_dir}); rerun with hydra.run.dir={out_dir} to resume"
         )
         raise SystemExit(130)
-    return report(setup, files, seed, parts, records, timing, plot, console)
+    return report(setup, files, seed, parts, records, run, timing, plot, console)
 
 
-def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[dict], timing: dict, plot: bool,
-           console) -> dict:
+def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[dict], run: dict | None, timing: dict,
+           plot: bool, console) -> dict:
     """`scenarios.csv`, `summary.json`, the figures and the terminal table of a finished
     run; returns the summary."""
     import jax
@@ -265,7 +303,7 @@ def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[d
     results = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0] if k[:2] in ("m_", "n_", "p_")}
     rows = scenario_rows(results, certified.rows_by_index(records))
     summary = summarise(results, setup, n, seed)
-    summary["certified_sample"] = certified.summarise(records)
+    summary["certification"] = certified.summarise(records, run)
     run_s = timing["run_s"]
     summary["timing"] = {**timing, "scenarios_per_s": timing["scenarios_computed"] / run_s if run_s > 0 else None,
                          "backend": jax.default_backend()}
@@ -278,7 +316,7 @@ def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[d
     if plot and records:
         from .plots import certified_figure
 
-        certified_figure(files.out_dir / "certify.png", records)
+        certified_figure(files.out_dir / "certify.png", records, run["gap"])
     print_summary(summary, console)
     console.print(f"results: {files.out_dir}")
     return summary
@@ -290,7 +328,7 @@ def _finite_min(a: np.ndarray, axes) -> np.ndarray:
 
 
 def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
-    """One flat record per scenario (`sample_columns`: the certified sample's extra
+    """One flat record per scenario (`sample_columns`: the certified plans' extra
     columns, by scenario index; blank for the others)."""
     per = {
         "uavs": r["n_uavs"],
@@ -317,8 +355,9 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
     if sample_columns:
-        blank = {k: np.nan for k in next(iter(sample_columns.values()))}
-        rows = [{**row, **{k: float(v) for k, v in sample_columns.get(row["index"], blank).items()}} for row in rows]
+        blank = {k: "" if isinstance(v, str) else np.nan for k, v in next(iter(sample_columns.values())).items()}
+        rows = [{**row, **{k: v if isinstance(v, str) else float(v)
+                           for k, v in sample_columns.get(row["index"], blank).items()}} for row in rows]
     return rows
 
 
@@ -408,16 +447,18 @@ def print_summary(s: dict, console) -> None:
     for key, label in (("track_rmse_10s_m", "tracking RMSE at 10 s"), ("track_rmse_30s_m", "tracking RMSE at 30 s")):
         if s[key]:
             t.add_row(label, f"{s[key]['mean']:.1f} m")
-    c = s.get("certified_sample")
+    c = s.get("certification")
     if c:
-        t.add_row("certified sample: repaired plans feasible", f"{c['repaired_feasible']} of {c['n']}"
-                  + (f" ({c['problem_infeasible']} problem(s) infeasible)" if c["problem_infeasible"] else ""))
+        v = c["verdicts"]
+        t.add_row(f"certified plans ({c['path']} SCIP)", f"{v['certified']} of {c['n']} ({100 * c['certified_fraction']:.1f} %)")
+        t.add_row("  suboptimal / violated / undecided / failed",
+                  f"{v['suboptimal']} / {v['violated']} / {v['undecided']} / {v['failed']}"
+                  + (f" ({v['infeasible']} problem(s) infeasible)" if v["infeasible"] else ""))
+        t.add_row("  repaired plans exactly feasible", f"{c['repaired_feasible']} of {c['n']}")
         if c["median_gap"] is not None:
-            t.add_row("certified sample: gap to SCIP's bound median / max", f"{c['median_gap']:.2%} / {c['max_gap']:.2%}")
-        t.add_row("certified sample: SCIP solved cold / warm", f"{c['solved_cold']} / {c['solved_warm']} of {c['n']}")
-        t.add_row("certified sample: SCIP median s cold / warm",
-                  f"{c['median_cold_s']:.2f} / {c['median_warm_s']:.2f}"
-                  + (f" (speed-up {c['median_speedup']:.2f}x)" if c["median_speedup"] else ""))
+            t.add_row("  gap to SCIP's bound median / max", f"{c['median_gap']:.2%} / {c['max_gap']:.2%}")
+        if c["median_time_s"] is not None:
+            t.add_row("  time per plan median", f"{c['median_time_s']:.2f} s")
     timing = s.get("timing", {})
     if timing.get("scenarios_per_s"):
         t.add_row("throughput (compile)", f"{timing['scenarios_per_s']:,.0f} scenarios/s ({timing['compile_s']:.1f} s)")

@@ -70,34 +70,35 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     plt.close(fig)
 
 
-def certified_figure(path: Path, records: list[dict]) -> None:
-    """The certified sample: SCIP's time to its result cold vs warm-started (log-log, one
-    point per plan), and per plan the relaxation's cost, the repaired plan's cost and
-    SCIP's proven bound."""
+def certified_figure(path: Path, records: list[dict], gap: float) -> None:
+    """The certified plans: per plan the gap of its repaired plan to SCIP's proven bound
+    (sorted, log scale, the requested `gap` as a line; violated and failed plans have
+    none), and the time each plan took, by verdict."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from verify.solving import DECIDED
+    from .certified import OUTCOMES
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.4))
-    cold = np.array([r["cold"]["time_s"] for r in records])
-    warm = np.array([r["warm"]["time_s"] for r in records])
-    solved = np.array([r["cold"]["status"] in DECIDED for r in records])
-    left.loglog(cold[solved], warm[solved], "o", label="solved")
-    left.loglog(cold[~solved], warm[~solved], "x", color="C3", label="cold: not solved within the limit / infeasible")
-    span = [min(cold.min(), warm.min()) / 1.5, max(cold.max(), warm.max()) * 1.5]
-    left.plot(span, span, "k--", lw=0.8, label="no speed-up")
-    left.set(xlabel="SCIP cold (s)", ylabel="SCIP warm-started (s)", title="time to SCIP's result")
+    floor = max(gap, 1e-6) / 10  # a gap of 0 still gets a point on the log axis
+    gaps = np.sort([max(r["gap"], floor) for r in records if r.get("gap") is not None])
+    left.semilogy(np.arange(1, len(gaps) + 1), gaps, ".", ms=4)
+    left.axhline(max(gap, floor), color="tab:green", ls="--", label=f"requested gap {gap:g} (below: certified)")
+    left.set(xlabel="plan (sorted by gap)", ylabel="gap of the repaired plan to SCIP's bound",
+             title=f"{len(gaps)} of {len(records)} plans with a proven gap")
     left.legend(fontsize=8)
-    x = np.arange(len(records))
-    nan = lambda v: np.nan if v is None else v
-    right.plot(x, [nan(r["relax_cost"]) for r in records], "s", mfc="none", label="relaxation (raw)")
-    right.plot(x, [nan(r["repaired_cost"]) for r in records], "o", label="repaired (exactly feasible)")
-    right.plot(x, [nan(r["bound"]) for r in records], "_", ms=14, color="k", label="SCIP's proven bound")
-    right.set(xlabel="sampled scenario", ylabel="cost (Σ arrival steps + ε fuel)", title="plan cost")
-    right.set_xticks(x, [str(r["index"]) for r in records], fontsize=7)
+    times = {v: [r["time_s"] for r in records if r["verdict"] == v] for v in OUTCOMES if v != "failed"}
+    times = {v: t for v, t in times.items() if t}
+    if times:
+        every = np.concatenate(list(times.values()))
+        bins = np.geomspace(max(every.min(), 1e-3), max(every.max(), 1e-3) * 1.01, 25)
+        right.hist(list(times.values()), bins=bins, stacked=True, label=[f"{v} ({len(t)})" for v, t in times.items()])
+        right.set_xscale("log")
+    failed = sum(r["verdict"] == "failed" for r in records)
+    right.set(xlabel="time per plan: repair + SCIP (s)", ylabel="plans",
+              title="time to the certificate" + (f" ({failed} failed)" if failed else ""))
     right.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
