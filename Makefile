@@ -35,6 +35,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.grid
 	$(BIN)/python -m uavjax.bench.horizon
 	$(BIN)/python -m uavjax.bench.certify
+	$(BIN)/python -m uavjax.bench.chapter2
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

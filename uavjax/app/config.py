@@ -26,6 +26,7 @@ from ..sim.safety import SafetyConfig
 from ..sim.scenario import ScenarioConfig
 from ..sim.setup import PlannerConfig
 from ..sim.tracking import TrackerConfig
+from ..studies.chapter2 import Chapter2Config
 from ..studies.chapter3 import Chapter3Config
 from ..studies.chapter4 import Chapter4Config
 
@@ -122,6 +123,7 @@ class EvalSchema:
     study: Optional[str] = None  # +experiment=NAME sets it: run studies.STUDIES[NAME] instead of the batch
     grid: Any = field(default_factory=lambda: schema(Chapter4Config)())  # the settings of study ch4
     horizon: Any = field(default_factory=lambda: schema(Chapter3Config)())  # the settings of study ch3_formations
+    ch2: Any = field(default_factory=lambda: schema(Chapter2Config)())  # the settings of study ch2
 
 
 GROUPS = {

@@ -40,6 +40,7 @@ def build_setup(cfg):
     """The frozen Setup of a composed config; a bad value exits with one line naming it."""
     from verify import ContractError
 
+    from ..grids.maps import MapError
     from ..sim.adsb import AdsbConfig
     from ..sim.scenario import recorded_grid
     from ..sim.setup import PlannerConfig, Setup
@@ -65,6 +66,8 @@ def build_setup(cfg):
         study_settings(cfg)
         if scenario.family == "replay":
             recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
+    except MapError as e:  # a map that is not one, a start in an obstacle, a walled-off goal: bad input
+        fail(str(e).splitlines()[0], code=3)
     except (ValueError, TypeError, ContractError, RecordingError) as e:
         fail(str(e).splitlines()[0])
     return setup

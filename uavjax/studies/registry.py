@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from . import chapter3, chapter4
+from . import chapter2, chapter3, chapter4
 
 
 @dataclass(frozen=True)
@@ -21,6 +21,7 @@ class Study:
 
 
 STUDIES = {
+    "ch2": Study("ch2", chapter2.Chapter2Config, chapter2.run_chapter2),
     "ch3_formations": Study("horizon", chapter3.Chapter3Config, chapter3.run_chapter3),
     "ch4": Study("grid", chapter4.Chapter4Config, chapter4.run_chapter4),
 }
