@@ -60,7 +60,7 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
         ("scenario=nope", "Could not find 'scenario/nope' (choose one of: encounter"),
         ("adsb.nacp=12", "adsb.nacp: must be an integer 1..11"),
         ("n_scenarios=0", "n_scenarios: must be >= 1"),
-        ("study=nope", "study: must be one of ('ch3_formations', 'ch4'), got 'nope'"),
+        ("study=nope", "study: must be one of ('ch2', 'ch3_formations', 'ch4'), got 'nope'"),
         ("planner.iterations=0", "planner.iterations: must be >= 1, got 0"),
         ("verify.sample=some", "verify.sample: must be 'all' or an integer >= 0, got 'some'"),
         ("verify.sample=-1", "verify.sample: must be 'all' or an integer >= 0, got -1"),

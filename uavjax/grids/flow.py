@@ -15,16 +15,16 @@ from .paths import GridPath
 @dataclass(frozen=True)
 class MilpConfig:
     """time_limit s for SCIP; max_moves: the most binaries built (the Python loop that
-    builds them and SCIP's solve: at 80,000 cells, 560,000 binaries, no answer within 5
-    minutes here)."""
+    builds them and SCIP's solve: at 80,000 cells, about 570,000 binaries, no answer
+    within 5 minutes here)."""
 
     time_limit: float = 600.0
     max_moves: int = 100_000
 
 
 def milp(problem: GridProblem, cfg: MilpConfig = MilpConfig()) -> GridPath:
-    rows, cols = problem.free.shape
-    moves = int(problem.free.sum()) * 8
+    """The MILP's optimal path, or why there is none."""
+    moves = int(problem.free.sum()) * 8  # at most one binary per free cell and direction
     if moves > cfg.max_moves:
         return GridPath.not_run(f"{moves:,} binaries (one per move) > max_moves {cfg.max_moves:,}: the model is "
                                 f"built move by move in Python and solved in SCIP, longer than the time limit here")
