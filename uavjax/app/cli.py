@@ -1,7 +1,7 @@
 """The `uavjax` command: `uavjax eval [overrides]` (a Hydra app; `-m` sweeps),
 `uavjax validate PROBLEM.json [PLAN.json]`, `uavjax certify PLAN.json --problem PROBLEM.json [--proof DIR]`,
-`uavjax certify-batch DIR`, `uavjax report DIR...`, `uavjax check-proof DIR --problem PROBLEM.json`
-and `uavjax grid plan|certify MAP`."""
+`uavjax certify-batch DIR`, `uavjax report DIR...`, `uavjax traffic RECORDING.csv`,
+`uavjax check-proof DIR --problem PROBLEM.json` and `uavjax grid plan|certify MAP`."""
 
 from __future__ import annotations
 
@@ -32,6 +32,11 @@ commands:
                      one table of a whole sweep: a row per combination of the swept
                      overrides, rates with 95 % Wilson intervals; report.csv,
                      report.md and its figures in the first directory
+  traffic RECORDING.csv [--out DIR]
+                     conflict detection over a whole ADS-B recording: every pair at
+                     every step, loss of separation (5 NM / 1,000 ft by default),
+                     DO-365 well clear, predicted conflicts; conflicts.csv,
+                     traffic.json, traffic.png (traffic --help for options)
   check-proof DIR --problem PROBLEM.json
                      re-check a proof in exact rational arithmetic, no solver:
                      VALID and the proven bounds (exit 0), or the first reason it
@@ -234,6 +239,31 @@ def report(args: list[str]) -> None:
         raise SystemExit(3)
 
 
+def traffic(args: list[str]) -> None:
+    """`uavjax traffic RECORDING.csv`: exit 0, 3 for a recording that cannot be used."""
+    parser = _Parser(prog="uavjax traffic", description="Conflict detection over a whole ADS-B recording.")
+    parser.add_argument("recording", help="OpenSky/traffic CSV (the columns of scenario=replay)")
+    parser.add_argument("--out", default="traffic", help="output folder (default ./traffic)")
+    parser.add_argument("--horizontal-nm", type=float, default=5.0, help="horizontal minimum, NM (default 5)")
+    parser.add_argument("--vertical-ft", type=float, default=1000.0, help="vertical minimum, ft (default 1000)")
+    parser.add_argument("--lookahead", type=float, default=300.0, help="s ahead for predicted conflicts (300)")
+    parser.add_argument("--dt", type=float, default=1.0, help="s between steps (default 1)")
+    parser.add_argument("--block", type=int, default=256, help="aircraft per block of pairs (memory)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--no-plot", action="store_true")
+    a = parser.parse_args(args)
+    from ..sim.adsb import FT, RecordingError
+    from ..sim.traffic import NM, TrafficConfig
+    from .recorded import run_traffic
+
+    try:
+        cfg = TrafficConfig(a.dt, a.horizontal_nm * NM, a.vertical_ft * FT, a.lookahead, a.block)
+        run_traffic(a.recording, Path(a.out), cfg, progress=not a.quiet, plot=not a.no_plot)
+    except (RecordingError, ValueError) as e:
+        print(f"uavjax traffic: {str(e).splitlines()[0]}", file=sys.stderr)
+        raise SystemExit(3)
+
+
 def check_proof(args: list[str]) -> None:
     """`uavjax check-proof DIR --problem PROBLEM.json`: exit 0 VALID, 1 not, 3 bad input."""
     parser = _Parser(prog="uavjax check-proof", description="Re-check a proof in exact arithmetic, with no solver.")
@@ -378,6 +408,8 @@ def main(argv: list[str] | None = None) -> None:
         certify_batch(args)
     elif command == "report":
         report(args)
+    elif command == "traffic":
+        traffic(args)
     elif command == "check-proof":
         check_proof(args)
     elif command == "grid":

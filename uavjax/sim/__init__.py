@@ -1,5 +1,6 @@
 """The batched world: encounter sampling, ADS-B reports, vehicle dynamics, intruder
-tracking and the safety metrics, plus `Setup` (what one run is), which every wing imports.
+tracking, the safety metrics and conflict detection over a recording (`traffic`), plus
+`Setup` (what one run is), which every wing imports.
 
 Axis convention: the world is TIME-MAJOR. Per scenario, everything that varies over time
 has the step first: `Scenario.intruder` (T+1, I, 2d), `Reports` and `Track` (T+1, I, ...);
@@ -18,4 +19,5 @@ __getattr__, __dir__, __all__ = exports(__name__, {
     ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
     ".setup": ("PlannerConfig", "Setup"),
     ".tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
+    ".traffic": ("TrafficConfig", "TrafficStates", "detect", "states"),
 })
