@@ -1,6 +1,6 @@
 # The two commands of the README. Each creates its own virtual environment in .venv;
-# `test` also installs the optional extras (Ray, the Ray and Slurm launchers) so that
-# their tests run.
+# `test` also installs the optional extras (Ray, the Ray and Slurm launchers, BlueSky)
+# so that their tests run.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -16,7 +16,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/pip install --quiet ".[test,ray,slurm]"
+	$(BIN)/pip install --quiet ".[test,ray,slurm,traffic]"
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
@@ -36,6 +36,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.horizon
 	$(BIN)/python -m uavjax.bench.certify
 	$(BIN)/python -m uavjax.bench.chapter2
+	$(BIN)/python -m uavjax.bench.traffic
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

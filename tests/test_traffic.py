@@ -96,3 +96,16 @@ def test_bad_recordings_are_one_line_and_exit_3(tmp_path, text, message):
     proc = traffic("rec.csv", cwd=tmp_path)
     assert proc.returncode == 3 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_conflict_pairs_agree_with_bluesky():
+    pytest.importorskip("bluesky")
+    from bluesky.traffic.asas.statebased import StateBased
+
+    from uavjax.bench.traffic import bluesky_pairs, ours, synthetic
+
+    times, pos, vel = synthetic(120, 60, seed=3)
+    mine, _ = ours(times, pos, vel, block=64)
+    theirs, _ = bluesky_pairs(pos, vel, lambda *a: StateBased.detect(None, *a))
+    assert len(theirs) > 10  # the traffic has conflicts: the comparison can fail
+    assert len(mine & theirs) / len(mine | theirs) >= 0.97, (mine ^ theirs)

@@ -51,7 +51,8 @@ class TrafficConfig:
 
 @dataclass(frozen=True)
 class TrafficStates:
-    """times: (T,) s; pos, vel: (T, N, 3) m, m/s ENU; valid: (T, N) bool; icao24: (N,)."""
+    """times: (T,) s; pos: (T, N, 3) m east, north, altitude; vel: (T, N, 3) m/s east,
+    north, up; valid: (T, N) bool; icao24: (N,)."""
 
     times: np.ndarray
     pos: np.ndarray
@@ -61,13 +62,20 @@ class TrafficStates:
 
 
 def states(recording: Recording, dt: float = 1.0) -> TrafficStates:
-    """Every track of the recording on one grid of `dt` s."""
+    """Every track of the recording on one grid of `dt` s: east, north of the local ENU
+    frame and the ALTITUDE (not ENU up: 100 km from the reference the tangent plane lies
+    780 m under the ellipsoid, and two aircraft 5 NM apart there differ by 145 m in up at
+    the same altitude, half the vertical minimum)."""
+    import pymap3d
+
     end = max(float(t.time[-1]) for t in recording.tracks)
     times = np.arange(0.0, end + 1e-9, dt)
     parts = [resample(t, times) for t in recording.tracks]
     truth = np.stack([p[0] for p in parts], axis=1)  # (T, N, 6)
     valid = np.stack([p[1] for p in parts], axis=1)
-    return TrafficStates(times, truth[..., :3], truth[..., 3:], valid, tuple(t.icao24 for t in recording.tracks))
+    pos = truth[..., :3].copy()
+    pos[..., 2] = pymap3d.enu2geodetic(pos[..., 0], pos[..., 1], pos[..., 2], *recording.reference)[2]
+    return TrafficStates(times, pos, truth[..., 3:], valid, tuple(t.icao24 for t in recording.tracks))
 
 
 def pair_step(cfg: TrafficConfig, pa, va, pb, vb):
