@@ -98,6 +98,7 @@ def test_bad_recordings_are_one_line_and_exit_3(tmp_path, text, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")  # BlueSky builds np.matrix
 def test_conflict_pairs_agree_with_bluesky():
     pytest.importorskip("bluesky")
     from bluesky.traffic.asas.statebased import StateBased
