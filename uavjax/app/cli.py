@@ -388,6 +388,10 @@ def _precheck(args: list[str]) -> None:
     build_setup(cfg)
 
 
+COMMANDS = {"validate": validate, "certify": certify, "certify-batch": certify_batch, "report": report,
+            "traffic": traffic, "check-proof": check_proof, "grid": grid}  # eval is Hydra's: main handles it
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
@@ -400,20 +404,8 @@ def main(argv: list[str] | None = None) -> None:
         from .eval_job import run_hydra
 
         run_hydra(args, conf_dir())
-    elif command == "validate":
-        validate(args)
-    elif command == "certify":
-        certify(args)
-    elif command == "certify-batch":
-        certify_batch(args)
-    elif command == "report":
-        report(args)
-    elif command == "traffic":
-        traffic(args)
-    elif command == "check-proof":
-        check_proof(args)
-    elif command == "grid":
-        grid(args)
+    elif command in COMMANDS:
+        COMMANDS[command](args)
     else:
         print(f"uavjax: unknown command {command!r}\n\n{USAGE}", file=sys.stderr)
         raise SystemExit(2)
