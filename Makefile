@@ -37,6 +37,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.certify
 	$(BIN)/python -m uavjax.bench.chapter2
 	$(BIN)/python -m uavjax.bench.traffic
+	$(BIN)/python -m uavjax.bench.closed_loop
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

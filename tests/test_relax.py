@@ -99,7 +99,7 @@ def test_restarts_and_seeds_are_reproducible(relaxed):
     again = R.relax_batch(cfg, instances, jax.random.key(0))
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(again)))
     inst = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), instances)
-    w0, w1 = R._initial(cfg, inst, jax.random.key(0)), R._initial(cfg, inst, jax.random.key(1))
+    w0, w1 = R.initial(cfg, inst, jax.random.key(0)), R.initial(cfg, inst, jax.random.key(1))
     assert np.array_equal(w0[0], w1[0]) and not np.array_equal(w0[1:], w1[1:])
 
 

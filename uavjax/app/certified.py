@@ -38,15 +38,15 @@ def bundle_paths(folder: Path, tag: str, indices) -> list[Path]:
 def write_bundles(setup, kept, paths: list[Path]) -> None:
     """The first len(paths) scenarios of `kept` = (scenario, flight, planned), numpy with
     a leading batch axis, as bundle files (problem on the plan grid, relaxed plan)."""
-    from ..plan.convert import lookahead_steps, to_problem
+    from ..plan.convert import to_problem
     from ..plan.relax import take, to_plan
 
     scenarios, _, planned = kept
     step = setup.planner.step
-    until = lookahead_steps(setup.scenario, step, setup.planner.lookahead)
     for i, path in enumerate(paths):
         scenario, one = take(scenarios, i), take(planned, i)
-        problem = to_problem(setup, scenario, (one.intruder_centre, one.intruder_half), step, one.known, until)
+        problem = to_problem(setup, scenario, (one.intruder_centre, one.intruder_half), step, one.known,
+                             int(one.until))
         verify.save_bundle(path, problem, to_plan(one.plan, one.instance, problem))
 
 

@@ -178,7 +178,7 @@ class RunFiles:
     def of(cls, setup, n_scenarios: int, seed: int, out_dir: Path, chunk_size: int, n_plot: int, certify: int):
         chunk = min(chunk_size, n_scenarios)
         n_plot = min(n_plot, chunk)
-        n_certify = min(certify, n_scenarios) if setup.planner.name == "relax" else 0
+        n_certify = min(certify, n_scenarios) if setup.planner.name != "straight" else 0
         return cls(out_dir, n_scenarios, chunk, n_plot, n_certify,
                    fingerprint(setup, seed, chunk, n_plot, n_certify, CHUNK_FORMAT))
 

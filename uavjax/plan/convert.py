@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import verify
@@ -19,17 +20,34 @@ from ..sim.tracking import AxisModel, Track, position_sigma, predict
 
 
 def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1):
-    """Predicted intruder boxes from the estimate at `step` (thesis 3.34).
+    """Predicted intruder boxes from the estimate at `step` (thesis 3.34), on a plan grid
+    of `every` steps.
 
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
-    step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m
-    = `half_size` + 2σ of the predicted position. Pure JAX (it runs inside the planner).
+    step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
+    the box `half_size` + 2σ of the predicted position, swept over the steps within
+    every/2 of each plan step (`swept`). Pure JAX (it runs inside the planner; `step` may
+    be traced).
     """
     if track_.cov is None:
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
-    return means[:, ::every, :, 0], half_size + 2.0 * position_sigma(covs[:, ::every])
+    centre, half = means[..., 0], half_size + 2.0 * position_sigma(covs)
+    return swept(centre, half, every)
+
+
+def swept(centre, half, every: int):
+    """Boxes (I, n+1, d) per scenario step -> (I, n/every + 1, d) per plan step, each the
+    hull of the boxes within every/2 steps of its plan step. An intruder crosses up to
+    450 m in one 5-s plan step: boxes taken only AT the plan steps would let a plan pass
+    between two of them, next to where the intruder is in between (the corner margin
+    covers the UAV's motion between plan steps, this the intruder's)."""
+    lo, hi = centre - half, centre + half
+    n = lo.shape[1]
+    around = jnp.clip(jnp.arange(0, n, every)[:, None] + jnp.arange(-(every // 2), every // 2 + 1), 0, n - 1)
+    lo, hi = jnp.min(lo[:, around], axis=2), jnp.max(hi[:, around], axis=2)
+    return (lo + hi) / 2, (hi - lo) / 2
 
 
 def fuel_weight(cfg: ScenarioConfig, step: int = 1) -> float:

@@ -15,13 +15,14 @@ from ..sim.safety import Metrics, evaluate
 from ..sim.scenario import Scenario, sample_one
 from ..sim.setup import Setup
 from ..sim.tracking import Track, track
-from . import relax
+from . import closed_loop, relax
 from .baseline import straight
 
 PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
     "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
-    "relax": relax.plan,
+    "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else relax.plan)(setup, *a),
+    "oracle": closed_loop.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)
 
@@ -43,11 +44,16 @@ class Outcome:
 
 def run_one(setup: Setup, key, index) -> Outcome:
     """Evaluate scenario `index` of the run with root `key`."""
-    k_scenario, k_adsb = jax.random.split(key)
+    k_scenario, _ = jax.random.split(key)
+    return fly_scenario(setup, sample_one(k_scenario, setup.scenario, index), key, index)
+
+
+def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
+    """Evaluate ONE given scenario (e.g. a hand-built encounter) as scenario `index` of
+    the run with root `key`: its ADS-B reports, tracks and plan draw on the run's streams."""
+    _, k_adsb = jax.random.split(key)
     cfg = setup.scenario
-    scenario = sample_one(k_scenario, cfg, index)
-    n_intruders = cfg.max_intruders
-    keys = jax.random.split(jax.random.fold_in(k_adsb, index), n_intruders)
+    keys = jax.random.split(jax.random.fold_in(k_adsb, index), cfg.max_intruders)
     one = lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x)
     reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
     model = setup.axis_model()
@@ -77,11 +83,12 @@ def sizes(scenario: Scenario) -> dict:
 
 
 def plan_summary(planned: relax.Planned | None) -> dict:
-    """Per scenario figures of what the planner decided: for relax, the relaxation's MILP
-    cost and largest constraint violation (m or m/s, on the plan grid); none for straight."""
+    """Per scenario figures of what the planner decided: for relax and oracle, the MILP
+    cost and largest constraint violation (m or m/s, on the plan grid) of the plan it
+    committed to, and the number of plans made; none for straight."""
     if planned is None:
         return {}
-    return {"cost": planned.plan.cost, "violation": planned.plan.violation}
+    return {"cost": planned.plan.cost, "violation": planned.plan.violation, "replans": planned.replans}
 
 
 @partial(jax.jit, static_argnames=("setup", "n", "n_keep"))

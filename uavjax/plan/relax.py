@@ -279,7 +279,7 @@ def _force(cfg: RelaxConfig, w: jax.Array) -> jax.Array:
     return jnp.concatenate([xy, mid + half * jnp.tanh(w[..., 2:])], -1)
 
 
-def _unforce(cfg: RelaxConfig, f: jax.Array) -> jax.Array:
+def unforce(cfg: RelaxConfig, f: jax.Array) -> jax.Array:
     """The w that gives force f (inverse of `_force`, f pulled slightly inside)."""
     lim = cfg.vehicle
     r = f[..., :2] / lim.f_max
@@ -437,37 +437,41 @@ def earliest_arrival(cfg: RelaxConfig, inst: Instance) -> jax.Array:
     return jnp.clip(jnp.ceil(gap / (cfg.vehicle.v_max * cfg.dt)), 0, cfg.horizon).astype(jnp.int32)
 
 
-def _initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
-    """w of every restart (R, C, T, d): fly at a via point, then at the goal, braking in
-    time (the `straight` planner's law). Restart 0's via point lies on the straight line;
-    the others' lie off it by ±`spread` × the route length, at random, so that the restarts
-    start on different sides of the boxes in the way."""
-    lim, d, T = cfg.vehicle, cfg.dim, cfg.horizon
+def steered(cfg: RelaxConfig, s0: jax.Array, via: jax.Array, goal: jax.Array, n_steps: int) -> jax.Array:
+    """Forces (n_steps, d) N of ONE vehicle from state s0 (2d,): fly at `via`, then at the
+    goal, braking in time (the `straight` planner's law)."""
+    lim, d = cfg.vehicle, cfg.dim
     ad, bd = discretize(d, cfg.dt, lim.mass, lim.damping)
     cruise = 0.97 * lim.v_max
 
-    def fly(s0, via, goal):
-        def step(carry, _):
-            s, passed = carry
-            p = s[:d]
-            passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
-            # no faster than what covers the distance left in one step, (v + v')/2 dt <= d:
-            # on a coarse plan grid the steering law alone overshoots the goal every step
-            left = jnp.maximum(jnp.sqrt(jnp.sum((goal - p) ** 2)) - 0.5 * lim.goal_tolerance, 0.0)
-            near = jnp.maximum(2 * left / cfg.dt - jnp.sqrt(jnp.sum(s[d:] ** 2)), 0.0)
-            f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, jnp.minimum(cruise, near))
-            return (ad @ s + bd @ f, passed), f
+    def step(carry, _):
+        s, passed = carry
+        p = s[:d]
+        passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
+        # no faster than what covers the distance left in one step, (v + v')/2 dt <= d:
+        # on a coarse plan grid the steering law alone overshoots the goal every step
+        left = jnp.maximum(jnp.sqrt(jnp.sum((goal - p) ** 2)) - 0.5 * lim.goal_tolerance, 0.0)
+        near = jnp.maximum(2 * left / cfg.dt - jnp.sqrt(jnp.sum(s[d:] ** 2)), 0.0)
+        f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, jnp.minimum(cruise, near))
+        return (ad @ s + bd @ f, passed), f
 
-        return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=T)[1]
+    return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=n_steps)[1]
 
+
+def initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
+    """w of every restart (R, C, T, d): `steered` by a via point. Restart 0's via point
+    lies on the straight line; the others' lie off it by ±`spread` × the route length, at
+    random, so that the restarts start on different sides of the boxes in the way."""
+    d = cfg.dim
     route = inst.goal - inst.start[:, :d]
     length = jnp.sqrt(jnp.sum(route[:, :2] ** 2, -1, keepdims=True) + 1e-9)
     lateral = jnp.concatenate([jnp.stack([-route[:, 1], route[:, 0]], -1) / length, jnp.zeros_like(route[:, 2:])], -1)
     offset = cfg.spread * jax.random.uniform(key, (cfg.restarts, route.shape[0], 1), minval=-1.0, maxval=1.0)
     offset = offset.at[0].set(0.0)
     via = inst.start[None, :, :d] + 0.5 * route[None] + offset * length[None] * lateral[None]  # (R, C, d)
+    fly = lambda s0, v, goal: steered(cfg, s0, v, goal, cfg.horizon)
     forces = jax.vmap(lambda v: jax.vmap(fly)(inst.start, v, inst.goal))(via)
-    return _unforce(cfg, forces)
+    return unforce(cfg, forces)
 
 
 def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
@@ -478,6 +482,16 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
     vmap; each vehicle then takes its cheapest candidate that meets its own constraints,
     and when those pieces conflict (separation, formation) the best joint candidate wins.
     """
+    return refine(cfg, inst, initial(cfg, inst, key))[0]
+
+
+def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, incumbent=None
+           ) -> tuple[Relaxed, jax.Array]:
+    """`relax` from given starts w (R, C, T, d) (a warm start: R = 1, the previous plan's
+    w) instead of the straight line and random via points, for the candidate arrival steps
+    `arrivals` (K, C) (default: `relax`'s): the best plan and its w (C, T, d). An
+    `incumbent` w (C, T, d) is a candidate as it is, not descended, and wins ties: a
+    re-plan keeps a plan that still holds rather than trade it for an equal one."""
     n = cfg.iterations
     frac = jnp.arange(n) / max(n - 1, 1)
     mus = cfg.penalty[0] * (cfg.penalty[1] / cfg.penalty[0]) ** frac
@@ -487,7 +501,9 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
     # a short second-moment memory: the penalty weight grows 1000-fold, and a long memory of
     # its early gradients would freeze the cost's small ones
     opt = optax.adam(optax.cosine_decay_schedule(rate, n, alpha=0.1), b2=0.9)
-    arrivals = jnp.minimum(earliest_arrival(cfg, inst)[None] + jnp.asarray(cfg.arrival_offsets)[:, None], cfg.horizon)
+    if arrivals is None:
+        arrivals = earliest_arrival(cfg, inst)[None] + jnp.asarray(cfg.arrival_offsets)[:, None]
+    arrivals = jnp.minimum(arrivals, cfg.horizon)
 
     def descend(w, arrive):
         grad = jax.grad(lambda w, mu, tau: _loss(cfg, inst, w, arrive, mu, tau))
@@ -499,9 +515,10 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
 
         return jax.lax.scan(step, (w, opt.init(w)), (mus, taus))[0][0]
 
-    w0 = _initial(cfg, inst, key)  # (R, C, T, d)
-    ws = jax.vmap(lambda w: jax.vmap(lambda a: descend(w, a))(arrivals))(w0)  # (R, K, C, T, d)
+    ws = jax.vmap(lambda w: jax.vmap(lambda a: descend(w, a))(arrivals))(starts)  # (R, K, C, T, d)
     ws = ws.reshape(-1, *ws.shape[2:])
+    if incumbent is not None:
+        ws = jnp.concatenate([incumbent[None], ws])  # first: argmin keeps the first of equals
     parts = jax.vmap(lambda w: _result(cfg, inst, w))(ws)  # (R K, ...)
     own, _ = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls))(parts)
     # per vehicle: its cheapest candidate among those that keep its own constraints
@@ -512,12 +529,17 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
     joint = jnp.argmin(jnp.where(parts.violation > 1e-9, 1e6 + parts.violation, 0.0) + parts.cost)
     best = jax.tree_util.tree_map(lambda a: a[joint], parts)
     use_mixed = (mixed.violation <= 1e-9) | (mixed.violation <= best.violation)
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(use_mixed, a, b), mixed, best)
+    choose = lambda a, b: jnp.where(use_mixed, a, b)
+    return jax.tree_util.tree_map(choose, mixed, best), choose(mixed_w, ws[joint])
 
 
 def _result(cfg: RelaxConfig, inst: Instance, w) -> Relaxed:
+    return plan_of(cfg, inst, _force(cfg, w))
+
+
+def plan_of(cfg: RelaxConfig, inst: Instance, f: jax.Array) -> Relaxed:
+    """The plan that flies forces f (C, T, d) N, with its MILP cost and exact violation."""
     d = cfg.dim
-    f = _force(cfg, w)
     states = _rollout(cfg, inst, f)
     arrival = arrival_steps(cfg, inst, states)
     fuel = jnp.sum(inst.active[:, None, None] * jnp.abs(f))
@@ -577,7 +599,10 @@ class Planned:
 
     instance: the relaxed problem; plan: the relaxation's plan; intruder_centre,
     intruder_half: (I, T/step + 1, d) m the predicted intruder boxes (before the corner
-    margin); known: (I,) bool, the intruders that had reported when the plan was made.
+    margin); known: (I,) bool, the intruders that had reported when the plan was made;
+    until: () int, the last plan step the intruder boxes count; replans: () int, how many
+    plans were made (1: open loop; the closed loop's `plan` is the flight it committed to,
+    see `uavjax.plan.closed_loop`).
     """
 
     instance: Instance
@@ -585,6 +610,8 @@ class Planned:
     intruder_centre: jax.Array
     intruder_half: jax.Array
     known: jax.Array
+    until: jax.Array
+    replans: jax.Array
 
 
 def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
@@ -600,7 +627,8 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     controls = jnp.repeat(result.controls, step, axis=1)
     ad, bd = discretize(cfg.dim, cfg.dt, cfg.vehicle.mass, cfg.vehicle.damping)
     states = jax.vmap(lambda s0, u: rollout(ad, bd, s0, u))(scenario.uav_start, controls)
-    return Trajectory(states, controls), Planned(inst, result, boxes[0], boxes[1], known)
+    until = jnp.asarray(lookahead_steps(cfg, step, setup.planner.lookahead), jnp.int32)
+    return Trajectory(states, controls), Planned(inst, result, boxes[0], boxes[1], known, until, jnp.asarray(1, jnp.int32))
 
 
 # ---------------------------------------------------------------- sensitivities

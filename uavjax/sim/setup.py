@@ -10,19 +10,24 @@ from .safety import SafetyConfig
 from .scenario import ScenarioConfig
 from .tracking import TrackerConfig, axis_models
 
-PLANNER_NAMES = ("straight", "relax")
+PLANNER_NAMES = ("straight", "relax", "oracle")
 
 
 @dataclass(frozen=True)
 class PlannerConfig:
     """Static planner settings (`planner=` in `uavjax eval`).
 
-    name: "straight" or "relax". For relax: step, the planning time step in scenario steps
-    (the plan's forces are held for `step` steps; it must divide the horizon); lookahead s,
-    how far ahead the intruders' predicted boxes count (beyond it their 2σ is too wide to
-    plan against: re-planning, not a longer prediction, handles later encounters); the
-    relaxation's schedule (see `uavjax.plan.relax.RelaxConfig`): iterations, restarts,
-    learning_rate m, margin m, arrival_offsets.
+    name: "straight", "relax" or "oracle" (relax with the true intruder paths). For relax
+    and oracle: step, the planning time step in scenario steps (the plan's forces are held
+    for `step` steps; it must divide the horizon); lookahead s, how far ahead the
+    intruders' predicted boxes count (beyond it their 2σ is too wide to plan against:
+    re-planning, not a longer prediction, handles later encounters); replan s, how often
+    the closed loop re-plans (a multiple of the plan step, at most the look-ahead; 0: plan
+    once at step 0 and fly it open loop, relax only); the relaxation's schedule (see
+    `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
+    arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
+    re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
+    and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses.
     """
 
     name: str = "straight"
@@ -33,6 +38,10 @@ class PlannerConfig:
     learning_rate: float = 100.0
     margin: float = 0.5
     arrival_offsets: tuple[int, ...] = (0, 2)
+    replan: float = 0.0
+    replan_iterations: int = 50
+    replan_learning_rate: float = 20.0
+    replan_restarts: int = 3
 
     def __post_init__(self):
         def bad(name, reason):
@@ -46,13 +55,34 @@ class PlannerConfig:
             bad("lookahead", "must be >= 0 s")
         if not self.arrival_offsets or any(k < 0 for k in self.arrival_offsets):
             bad("arrival_offsets", "must be non-negative steps")
-        for name in ("iterations", "restarts"):
+        if not self.replan >= 0:
+            bad("replan", "must be >= 0 s")
+        if self.name == "oracle" and self.replan == 0:
+            bad("replan", "planner=oracle is a closed loop: must be > 0 s")
+        for name in ("iterations", "restarts", "replan_iterations", "replan_restarts"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
-        if not self.learning_rate > 0:
-            bad("learning_rate", "must be > 0")
+        for name in ("learning_rate", "replan_learning_rate"):
+            if not getattr(self, name) > 0:
+                bad(name, "must be > 0")
         if not self.margin >= 0:
             bad("margin", "must be >= 0")
+
+
+def replan_steps(setup: "Setup") -> int:
+    """Plan steps between re-plans (`planner.replan` on the plan grid); the plan horizon
+    for `replan = 0` (one plan, flown open loop)."""
+    cfg, pl = setup.scenario, setup.planner
+    T, plan_dt = plan_horizon(cfg, pl.step), cfg.dt * pl.step
+    if pl.replan == 0:
+        return T
+    r = round(pl.replan / plan_dt)
+    if r < 1 or abs(r * plan_dt - pl.replan) > 1e-9 * max(1.0, pl.replan):
+        raise ValueError(f"planner.replan: must be a multiple of the plan step {plan_dt:g} s, got {pl.replan!r}")
+    if pl.replan > pl.lookahead + 1e-9:
+        raise ValueError(f"planner.replan: must be at most planner.lookahead = {pl.lookahead:g} s (the loop would "
+                         f"fly steps it never looked at), got {pl.replan!r}")
+    return min(r, T)
 
 
 def plan_horizon(cfg: ScenarioConfig, step: int) -> int:
@@ -75,8 +105,8 @@ class Setup:
     def __post_init__(self):
         self.adsb.period_steps(self.scenario.dt)
         self.adsb.channel(self.scenario.dt)
-        if self.planner.name == "relax":
-            plan_horizon(self.scenario, self.planner.step)
+        if self.planner.name != "straight":
+            replan_steps(self)
 
     def axis_model(self):
         """The tracker's per-axis model, its report noise taken from the ADS-B model."""

@@ -1,0 +1,123 @@
+"""The closed loop of planner=relax / oracle against hand-built encounters, the open-loop
+plan, and itself in other batch and chunk sizes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import verify
+from uavjax.plan.closed_loop import true_boxes
+from uavjax.plan.convert import swept, to_problem
+from uavjax.plan.pipeline import eval_chunk, fly_scenario
+from uavjax.plan.relax import take, to_plan
+from uavjax.sim.scenario import Scenario, ScenarioConfig
+from uavjax.sim.setup import PlannerConfig, Setup
+
+HEAD_ON = ScenarioConfig(dim=2, horizon=100, airspace=(2500.0, 2500.0), n_uavs=(1, 1), n_intruders=(1, 1),
+                         n_boxes=(0, 1), n_popups=(0, 1))
+KEY = jax.random.key(0)
+
+
+def head_on(intruder_active: bool) -> Scenario:
+    """One UAV flying east along y = 0 and an intruder flying west at 60 m/s along the same
+    line, 4.2 km away at step 0: they meet after ~45 s, beyond the 30-s look-ahead of a
+    plan made at step 0."""
+    t = np.arange(HEAD_ON.horizon + 1.0)
+    intruder = np.stack([3200.0 - 60.0 * t, 0 * t, -60.0 + 0 * t, 0 * t], -1)[:, None]  # (T+1, 1, 4)
+    nothing = np.zeros((1, 2))
+    return Scenario(
+        uav_start=np.array([[-1000.0, 0.0, 25.0, 0.0]]), uav_goal=np.array([[1000.0, 0.0]]),
+        uav_cruise=np.array([25.0]), uav_active=np.array([True]),
+        intruder=intruder, intruder_active=np.array([intruder_active]),
+        box_lo=nothing, box_hi=nothing + 1, box_active=np.array([False]),
+        popup_lo=nothing, popup_hi=nothing + 1, popup_reveal=np.array([0]), popup_active=np.array([False]),
+        index=np.array(0))
+
+
+@pytest.fixture(scope="module")
+def encounters():
+    """planner -> (setup, Outcome of [head-on, the same without its intruder])."""
+    both = jax.tree_util.tree_map(lambda *a: jnp.stack(a), head_on(True), head_on(False))
+    out = {}
+    # one first plan for all three: the straight line's descent (restarts=1)
+    for name, planner in {"open": PlannerConfig(name="relax", restarts=1, iterations=300),
+                          "closed": PlannerConfig(name="relax", restarts=1, iterations=300, replan=5.0),
+                          "oracle": PlannerConfig(name="oracle", restarts=1, iterations=300, replan=5.0)}.items():
+        setup = Setup(scenario=HEAD_ON, planner=planner)
+        run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
+        out[name] = setup, jax.device_get(run(both, jnp.arange(2)))
+    return out
+
+
+def test_the_closed_loop_avoids_a_head_on_intruder_the_open_loop_plan_cannot_see(encounters):
+    nmac = {name: int(out.metrics.nmac[0]) for name, (_, out) in encounters.items()}
+    assert nmac["open"] >= 1 and nmac["closed"] == 0, nmac
+    assert nmac["oracle"] <= nmac["closed"]
+    for name in ("closed", "oracle"):
+        out = encounters[name][1]
+        assert out.metrics.min_horizontal[0, 0, 0] >= 500 * 0.3048
+        assert out.metrics.reached_goal_step[0, 0] >= 0  # and it still arrives
+        assert int(out.planned.replans[0]) == 20  # every plan step of the 100-s mission
+
+
+def test_without_intruders_the_closed_loop_starts_as_the_open_loop_plan_and_only_improves_it(encounters):
+    open_, closed = encounters["open"][1], encounters["closed"][1]
+    # the same first plan: its first plan step is flown either way
+    np.testing.assert_allclose(closed.flight.controls[1, :, :5], open_.flight.controls[1, :, :5], rtol=1e-9)
+    assert float(closed.planned.plan.violation[1]) <= float(open_.planned.plan.violation[1]) + 1e-6
+    assert int(closed.metrics.reached_goal_step[1, 0]) >= 0
+    late = lambda a: a if a >= 0 else 10**6
+    assert late(int(closed.planned.plan.arrival_step[1, 0])) <= late(int(open_.planned.plan.arrival_step[1, 0]))
+
+
+def test_the_committed_plan_is_the_flight_and_certifies_as_a_plan(encounters):
+    setup, out = encounters["closed"]
+    one = take(out.planned, 0)
+    np.testing.assert_allclose(out.flight.controls[0, :, ::5], one.plan.controls, rtol=1e-6)
+    np.testing.assert_allclose(out.flight.states[0, :, ::5], one.plan.states, atol=1e-2)
+    scenario = take(out.scenario, 0)
+    problem = to_problem(setup, scenario, (one.intruder_centre, one.intruder_half), 5, one.known, int(one.until))
+    assert len(problem.moving_boxes) == 1 and problem.moving_boxes[0].until == 20
+    exact = verify.check(problem, to_plan(one.plan, one.instance, problem))
+    # the JAX violation of the committed plan is the exact check's, to float32 rounding
+    worst = max((v.amount for v in exact.violations), default=0.0)
+    np.testing.assert_allclose(float(one.plan.violation), worst, atol=0.05)
+
+
+def test_true_boxes_sweep_the_intruder_between_plan_steps():
+    setup = Setup(scenario=HEAD_ON, planner=PlannerConfig(name="oracle", replan=5.0))
+    scenario = jax.tree_util.tree_map(jnp.asarray, head_on(True))
+    centre, half = true_boxes(setup, scenario, 10, 20)  # scenario steps 10..30, plan steps of 5
+    assert centre.shape == (1, 5, 2)
+    # inner plan step k covers the intruder at scenario steps 10 + 5k - 2 .. 10 + 5k + 2
+    x = 3200.0 - 60.0 * (10 + 5 * np.arange(1, 4))
+    np.testing.assert_allclose(centre[0, 1:4, 0], x, atol=1e-3)
+    np.testing.assert_allclose(half[0, 1:4, 0], 75.0 + 120.0, atol=1e-3)
+    np.testing.assert_allclose(half[0, :, 1], 75.0, atol=1e-3)
+    # the hull of boxes [c - 1, c + 1] at c = 0..6, every 3 steps: 0..1, 2..4, 5..6
+    c, h = swept(jnp.arange(7.0)[None, :, None], jnp.ones((1, 7, 1)), 3)
+    np.testing.assert_allclose(np.asarray(c)[0, :, 0], [0.5, 3.0, 5.5])
+    np.testing.assert_allclose(np.asarray(h)[0, :, 0], [1.5, 2.0, 1.5])
+
+
+def test_closed_loop_is_reproducible_whatever_the_chunk():
+    cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1500.0, 1500.0), n_uavs=(1, 2), n_intruders=(0, 2),
+                         n_boxes=(0, 1), n_popups=(0, 1))
+    setup = Setup(scenario=cfg, planner=PlannerConfig(name="relax", replan=10.0, replan_iterations=10))
+    whole = jax.device_get(eval_chunk(setup, KEY, 0, 4))
+    part = jax.device_get(eval_chunk(setup, KEY, 2, 2))
+    for a, b in zip(jax.tree_util.tree_leaves(whole[:3]), jax.tree_util.tree_leaves(part[:3])):
+        np.testing.assert_allclose(np.asarray(a)[2:], np.asarray(b), rtol=1e-5, atol=1e-4)
+    assert np.all(whole[2]["replans"] == 4)  # 40 s, every 10 s
+
+
+def test_bad_replan_settings_name_the_field():
+    with pytest.raises(ValueError, match="planner.replan: must be a multiple of the plan step 5 s"):
+        Setup(planner=PlannerConfig(name="relax", replan=7.0))
+    with pytest.raises(ValueError, match="planner.replan: must be at most planner.lookahead"):
+        Setup(planner=PlannerConfig(name="relax", replan=35.0))
+    with pytest.raises(ValueError, match="planner.replan: planner=oracle is a closed loop"):
+        PlannerConfig(name="oracle")
+    with pytest.raises(ValueError, match="planner.replan_learning_rate: must be > 0"):
+        PlannerConfig(replan_learning_rate=0.0)

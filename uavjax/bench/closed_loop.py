@@ -1,0 +1,87 @@
+"""Closed loop vs open loop vs straight vs the oracle, on the same encounters.
+
+The default encounter family, the same seed and scenarios for every planner, run through
+the batched pipeline exactly as `uavjax eval` runs it (chunks of `--chunk`): `straight`
+(no avoidance), `relax` open loop (one plan at step 0), `relax` closed loop (re-planned
+every `--replan` s from the current tracks) and `oracle` (the same closed loop with the
+true intruder paths). Per planner: scenarios with an NMAC, UAV-box incursions (static
+boxes and revealed pop-ups, of the UAV-box pairs), UAVs arrived, scenarios per second.
+Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures.
+
+    python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
+        [--intruder-box 75] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=4096, help="scenarios per planner")
+    parser.add_argument("--chunk", type=int, default=256)
+    parser.add_argument("--lookahead", type=float, default=None, help="s (default: the planner's)")
+    parser.add_argument("--intruder-box", type=float, default=None, help="m (default: safety's)")
+    parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
+    parser.add_argument("--replan-iterations", type=int, default=None)
+    parser.add_argument("--replan-restarts", type=int, default=None)
+    args = parser.parse_args(argv)
+
+    import jax
+    import numpy as np
+    from rich.progress import Progress
+
+    from uavjax.plan.pipeline import eval_chunk
+    from uavjax.sim.safety import SafetyConfig
+    from uavjax.sim.setup import PlannerConfig, Setup
+
+    tuning = {k: v for k, v in (("lookahead", args.lookahead), ("replan_iterations", args.replan_iterations),
+                                ("replan_restarts", args.replan_restarts)) if v is not None}
+    safety = SafetyConfig() if args.intruder_box is None else SafetyConfig(intruder_box=args.intruder_box)
+    planners = {
+        "straight": PlannerConfig(name="straight"),
+        "open": PlannerConfig(name="relax", **tuning),
+        "closed": PlannerConfig(name="relax", replan=args.replan, **tuning),
+        "oracle": PlannerConfig(name="oracle", replan=args.replan, **tuning),
+    }
+    key, chunk = jax.random.key(0), min(args.chunk, args.n)
+    print(f"backend={jax.default_backend()} n={args.n} chunk={chunk} intruder_box={safety.intruder_box} "
+          f"tuning={tuning} replan={args.replan}")
+    rates = {}
+    with Progress() as progress:
+        for name, planner in planners.items():
+            setup = Setup(planner=planner, safety=safety)
+            compiled = eval_chunk.lower(setup, key, 0, chunk, 0).compile()
+            task = progress.add_task(name, total=args.n)
+            parts = []
+            t0 = time.perf_counter()
+            for start in range(0, args.n, chunk):
+                parts.append(jax.device_get(compiled(key, start)[:3]))
+                progress.advance(task, chunk)
+            run_s = time.perf_counter() - t0
+            metrics, sizes, plans = (jax.tree_util.tree_map(lambda *a: np.concatenate(a), *p) for p in zip(*parts))
+            inside = np.concatenate([metrics.box_distance, metrics.popup_distance], -1)
+            pairs = np.isfinite(inside)
+            rates[name] = {
+                "nmac": float(np.mean(metrics.nmac > 0)),
+                "box_incursions": float(np.sum(inside[pairs] < 0) / max(np.sum(pairs), 1)),
+                "arrived": float(np.sum(metrics.reached_goal_step >= 0) / np.sum(sizes["uavs"])),
+                "per_s": args.n / run_s,
+                "replans_per_s": float(np.sum(plans.get("replans", 0))) / run_s,
+            }
+            r = rates[name]
+            progress.console.print(f"{name}: NMAC in {r['nmac']:.2%} of scenarios, box incursions {r['box_incursions']:.2%} "
+                                   f"of UAV-box pairs, arrived {r['arrived']:.2%}, {r['per_s']:.1f} scenarios/s, "
+                                   f"{r['replans_per_s']:.0f} re-plans/s")
+    closed = rates["closed"]
+    ratio = rates["straight"]["nmac"] / closed["nmac"] if closed["nmac"] > 0 else float("inf")
+    print(f"ratio={ratio:.2f} nmac_closed={closed['nmac']:.4f} nmac_open={rates['open']['nmac']:.4f} "
+          f"nmac_straight={rates['straight']['nmac']:.4f} nmac_oracle={rates['oracle']['nmac']:.4f} "
+          f"box_incursions={closed['box_incursions']:.4f} arrived={closed['arrived']:.4f} per_s={closed['per_s']:.1f} "
+          f"replans_per_s={closed['replans_per_s']:.0f}")
+
+
+if __name__ == "__main__":
+    main()

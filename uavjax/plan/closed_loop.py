@@ -1,0 +1,144 @@
+"""The closed loop of `planner=relax` and `planner=oracle` (thesis §3.2: re-plan as the
+intruders are sensed), for ONE scenario inside the batched pipeline.
+
+Every `planner.replan` seconds the relaxation re-plans the whole remaining mission from
+the UAVs' CURRENT states, against the static boxes, the pop-ups revealed so far and the
+intruders' CURRENT predicted boxes over the look-ahead, warm-started from the previous
+plan shifted by the elapsed plan steps; the first `replan` seconds of each plan are flown.
+The plan window always spans the plan horizon T (static shapes): at re-plan k its step j
+is the mission's plan step k + j, and steps past the scenario's end only hold the goal.
+
+`planner=oracle` is the same loop with the TRUE intruder paths as its boxes (perfect
+surveillance: every intruder known from step 0, no 2σ): the floor against which the
+tracked loop's NMACs are the tracker's fault, not the planner's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ..sim.dynamics import Trajectory, discretize, rollout
+from ..sim.setup import Setup, plan_horizon, replan_steps
+from .convert import corner_margin, intruder_boxes, lookahead_steps, swept
+from .relax import (
+    Instance,
+    Planned,
+    earliest_arrival,
+    from_scenario,
+    initial,
+    plan_of,
+    refine,
+    scenario_config,
+    steered,
+    unforce,
+)
+
+ABSENT = 1.0e4  # m beyond the airspace: where a box that did not count at a step is put
+
+
+def warm_config(setup: Setup):
+    """The relaxation of a re-plan: one start (the previous plan, shifted), the planner's
+    `replan_iterations` and `replan_learning_rate`, and the last decade of the first plan's
+    continuation (the warm start is already near its optimum: a low penalty and a wide
+    smooth max would first pull it back through the boxes)."""
+    first, pl = scenario_config(setup), setup.planner
+    mu, tau = first.penalty[1], first.temperature[1]
+    return dataclasses.replace(first, iterations=pl.replan_iterations, learning_rate=pl.replan_learning_rate,
+                               restarts=1, penalty=(mu / 10, mu), temperature=(10 * tau, tau))
+
+
+def true_boxes(setup: Setup, scenario, now, n_steps: int):
+    """The intruders' TRUE boxes from scenario step `now` on, on the plan grid: centres and
+    half-sizes (I, n_steps/step + 1, d) m (half-size `safety.intruder_box`, swept like
+    `intruder_boxes`); past the scenario's end the last position holds."""
+    cfg = setup.scenario
+    at = jnp.clip(now + jnp.arange(n_steps + 1), 0, cfg.horizon)
+    centre = jnp.swapaxes(scenario.intruder[at, :, : cfg.dim], 0, 1)  # (I, n+1, d)
+    return swept(centre, jnp.full_like(centre, setup.safety.intruder_box), setup.planner.step)
+
+
+def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
+    """Fly ONE scenario closed loop: (the flight (C, T+1, 2d) on the scenario grid, what
+    the planner committed to). The committed `Planned` is the flown plan on the plan grid
+    with, at every plan step, the intruder boxes of the re-plan that flew it (boxes that
+    did not count then, being unknown or past the look-ahead, lie outside the airspace),
+    every pop-up from its reveal step and `until` = T: its exact violation is the flight
+    against what the planner knew when it committed to each step, and it certifies as
+    any plan does."""
+    cfg, pl, step = setup.scenario, setup.planner, setup.planner.step
+    T, r = plan_horizon(cfg, step), replan_steps(setup)
+    L = lookahead_steps(cfg, step, pl.lookahead)
+    oracle = pl.name == "oracle"
+    first_cfg, warm_cfg = scenario_config(setup), warm_config(setup)
+    model = setup.axis_model()
+    seen = jnp.cumsum(received.astype(jnp.int32), 0) > 0  # (T·step+1, I): reported by then
+    n_boxes = scenario.box_lo.shape[0]
+
+    def instance_at(now, state) -> Instance:
+        """The problem at scenario step `now`: current states, pop-ups revealed by now (from
+        plan step 1), the intruders' boxes as predicted now."""
+        if oracle:
+            boxes, known = true_boxes(setup, scenario, now, cfg.horizon), scenario.intruder_active
+        else:
+            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.safety.intruder_box, every=step)
+            known = seen[now]
+        inst = from_scenario(setup, scenario, boxes, known)
+        revealed = scenario.popup_active & (scenario.popup_reveal <= now)
+        return dataclasses.replace(inst, start=state, box_active=inst.box_active.at[n_boxes:].set(revealed),
+                                   box_from=inst.box_from.at[n_boxes:].set(1))
+
+    def committed(inst: Instance):
+        """The intruder boxes (centres, half-sizes before the corner margin; (I, r, d) each)
+        this re-plan commits the next r plan steps to."""
+        counts = (jnp.arange(1, r + 1) <= L)[None, :, None] & inst.moving_active[:, None, None]
+        lo, hi = inst.moving_lo[:, 1 : r + 1], inst.moving_hi[:, 1 : r + 1]
+        return jnp.where(counts, (lo + hi) / 2, ABSENT), jnp.where(counts, (hi - lo) / 2 - margin, 1.0)
+
+    def shifted(w, end, arrival):
+        """The previous plan's w (C, T, d) r steps on, its last r steps steered from its end
+        state `end` (C, 2d) to the goal, and its arrival, r steps earlier."""
+        tail = jax.vmap(lambda s0, goal: steered(warm_cfg, s0, goal, goal, r))(end, scenario.uav_goal)
+        return jnp.concatenate([w[:, r:], unforce(warm_cfg, tail)], 1), arrival - r
+
+    def replan(carry, i):
+        state, w, end, arrival = carry
+        inst = instance_at(i * r * step, state)
+        w, arrival = shifted(w, end, arrival)
+        earliest = earliest_arrival(warm_cfg, inst)
+        # the previous plan's own arrival (never: as late as the first plan's last candidate)
+        keep = jnp.where(arrival < 0, earliest + max(pl.arrival_offsets), jnp.maximum(arrival, earliest))
+        arrivals = jnp.stack([earliest + k for k in pl.arrival_offsets] + [keep])
+        # the warm start, and fresh guesses from the current states: a gradient cannot turn
+        # a plan head-on into a box to either side of it, a guess on that side can
+        guesses = initial(dataclasses.replace(warm_cfg, restarts=pl.replan_restarts), inst, jax.random.fold_in(key, i))
+        result, w = refine(warm_cfg, inst, jnp.concatenate([w[None], guesses[1:]]), arrivals, incumbent=w)
+        return fly(state, result, w, inst)
+
+    def fly(state, result, w, inst):
+        controls = result.controls[:, :r]
+        fine = jnp.repeat(controls, step, axis=1)
+        state = jax.vmap(lambda s0, u: rollout(ad, bd, s0, u)[-1])(state, fine)
+        return (state, w, result.states[:, -1], result.arrival_step), (controls, *committed(inst))
+
+    ad, bd = discretize(cfg.dim, cfg.dt, cfg.vehicle.mass, cfg.vehicle.damping)
+    margin = corner_margin(cfg, setup.safety, step)
+    n = -(-T // r)
+    inst0 = instance_at(0, scenario.uav_start)
+    result0, w0 = refine(first_cfg, inst0, initial(first_cfg, inst0, key))
+    carry, first = fly(scenario.uav_start, result0, w0, inst0)
+    _, rest = jax.lax.scan(replan, carry, jnp.arange(1, n))
+    joined = [jnp.concatenate([a[None], b]) for a, b in zip(first, rest)]  # (n, C | I, r, d) each
+    controls, centre, half = (jnp.moveaxis(a, 0, 1).reshape(a.shape[1], n * r, -1)[:, :T] for a in joined)
+    fine = jnp.repeat(controls, step, axis=1)
+    flight = Trajectory(jax.vmap(lambda s0, u: rollout(ad, bd, s0, u))(scenario.uav_start, fine), fine)
+
+    # step 0 is never checked (the start is given): any box will do there
+    centre, half = (jnp.concatenate([a[:, :1], a], 1) for a in (centre, half))
+    known = scenario.intruder_active if oracle else seen[-1]
+    inst = from_scenario(setup, scenario, (centre, half), known)
+    inst = dataclasses.replace(inst, moving_until=jnp.full_like(inst.moving_until, T))
+    flown = plan_of(dataclasses.replace(first_cfg, moving_steps=None), inst, controls)
+    return flight, Planned(inst, flown, centre, half, known, jnp.asarray(T, jnp.int32), jnp.asarray(n, jnp.int32))
