@@ -93,8 +93,9 @@ def test_true_boxes_sweep_the_intruder_between_plan_steps():
     # inner plan step k covers the intruder at scenario steps 10 + 5k - 2 .. 10 + 5k + 2
     x = 3200.0 - 60.0 * (10 + 5 * np.arange(1, 4))
     np.testing.assert_allclose(centre[0, 1:4, 0], x, atol=1e-3)
-    np.testing.assert_allclose(half[0, 1:4, 0], 75.0 + 120.0, atol=1e-3)
-    np.testing.assert_allclose(half[0, :, 1], 75.0, atol=1e-3)
+    box = setup.safety.intruder_box  # 500 ft
+    np.testing.assert_allclose(half[0, 1:4, 0], box + 120.0, atol=1e-3)
+    np.testing.assert_allclose(half[0, :, 1], box, atol=1e-3)
     # the hull of boxes [c - 1, c + 1] at c = 0..6, every 3 steps: 0..1, 2..4, 5..6
     c, h = swept(jnp.arange(7.0)[None, :, None], jnp.ones((1, 7, 1)), 3)
     np.testing.assert_allclose(np.asarray(c)[0, :, 0], [0.5, 3.0, 5.5])

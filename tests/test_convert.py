@@ -22,7 +22,7 @@ def test_a_batch_scenario_converts_to_a_valid_problem_and_plan(relax_run):
             j = active[0]
             np.testing.assert_allclose(again.moving_boxes[0].center[0], one.track.position[5, j])
             sigma = np.sqrt(one.track.cov[5, j, :, 0, 0])
-            np.testing.assert_allclose(again.moving_boxes[0].half_size[0], 75.0 + 2 * sigma)
+            np.testing.assert_allclose(again.moving_boxes[0].half_size[0], setup.safety.intruder_box + 2 * sigma)
             assert np.all(np.diff(again.moving_boxes[0].half_size[:, 0]) > 0)  # σ grows with look-ahead
         np.testing.assert_allclose(np.linalg.norm(again.formation.offsets[:, :2], axis=1), [0, 40 * 2**0.5, 40 * 2**0.5])
         plan = to_plan(one.scenario, one.flight)

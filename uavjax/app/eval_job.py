@@ -355,6 +355,7 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
     if "p_cost" in r:
         per["relax_cost"] = r["p_cost"]
         per["relax_violation"] = r["p_violation"]
+        per["replans"] = r["p_replans"]
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
     if sample_columns:
@@ -425,7 +426,8 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "track_rmse_30s_m": _stat(r["m_track_rmse"][:, 1]),
         **({"relax_cost": _stat(r["p_cost"].astype(float)),
             "relax_violation": _stat(r["p_violation"].astype(float)),
-            "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6))} if "p_cost" in r else {}),
+            "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6)),
+            "replans": _stat(r["p_replans"].astype(float))} if "p_cost" in r else {}),
     }
 
 

@@ -39,12 +39,18 @@ from .relax import (
 ABSENT = 1.0e4  # m beyond the airspace: where a box that did not count at a step is put
 
 
+def first_config(setup: Setup):
+    """The relaxation of the first plan: `planner=relax`'s, safety first (a plan that is late
+    can be mended by the next re-plan, one inside a box may be an NMAC)."""
+    return dataclasses.replace(scenario_config(setup), safety_first=True)
+
+
 def warm_config(setup: Setup):
     """The relaxation of a re-plan: one start (the previous plan, shifted), the planner's
     `replan_iterations` and `replan_learning_rate`, and the last decade of the first plan's
     continuation (the warm start is already near its optimum: a low penalty and a wide
     smooth max would first pull it back through the boxes)."""
-    first, pl = scenario_config(setup), setup.planner
+    first, pl = first_config(setup), setup.planner
     mu, tau = first.penalty[1], first.temperature[1]
     return dataclasses.replace(first, iterations=pl.replan_iterations, learning_rate=pl.replan_learning_rate,
                                restarts=1, penalty=(mu / 10, mu), temperature=(10 * tau, tau))
@@ -72,7 +78,7 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     T, r = plan_horizon(cfg, step), replan_steps(setup)
     L = lookahead_steps(cfg, step, pl.lookahead)
     oracle = pl.name == "oracle"
-    first_cfg, warm_cfg = scenario_config(setup), warm_config(setup)
+    first_cfg, warm_cfg = first_config(setup), warm_config(setup)
     model = setup.axis_model()
     seen = jnp.cumsum(received.astype(jnp.int32), 0) > 0  # (T·step+1, I): reported by then
     n_boxes = scenario.box_lo.shape[0]

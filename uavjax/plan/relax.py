@@ -71,6 +71,7 @@ class RelaxConfig:
     arrival_offsets: tuple[int, ...] = (0, 1, 2, 3, 5, 8)
     moving_steps: int | None = None
     formation: bool = True
+    safety_first: bool = False
 
     def __post_init__(self):
         def bad(name, reason):
@@ -373,9 +374,7 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
         before = jnp.arange(1, cfg.horizon + 1)[None] < jnp.where(arrival < 0, cfg.horizon + 1, arrival)[:, None]
         own.append(jnp.max(jnp.where(before, lim.v_min - jnp.max(v[..., :2] @ normals.T, -1), 0.0), -1))
     own.append(jnp.max(jnp.maximum(inst.position_min - p, p - inst.position_max), (-2, -1)))
-    static, sm, moving, mm = _slacks(cfg, inst, p)
-    own.append(jnp.max(jnp.where(sm, -jnp.max(static, -1), 0.0), (-2, -1), initial=0.0))
-    own.append(jnp.max(jnp.where(mm, -jnp.max(moving, -1), 0.0), (-2, -1), initial=0.0))
+    own.append(box_excess(cfg, inst, p))
     # never arrives: by how far it misses the window at T (as the exact check reports it)
     own.append(jnp.where(arrival < 0, jnp.max(jnp.abs(states[:, -1, :d] - inst.goal), -1) - lim.goal_tolerance, 0.0))
     own = jnp.where(inst.active, jnp.max(jnp.maximum(jnp.stack(own), 0.0), 0), 0.0)
@@ -388,6 +387,15 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
         off = jnp.max(jnp.abs(p - p[:1] - inst.formation[:, None]), -1) - inst.formation_tolerance  # (C, T)
         coupled.append(jnp.max(jnp.where(inst.active[:, None] & inst.formation_on[None, 1:], off, 0.0)))
     return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
+
+
+def box_excess(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> jax.Array:
+    """(C,) m how deep each vehicle goes into any box that counts (static, pop-up, moving),
+    at positions p (C, T, d) of steps 1..T; 0 outside all of them."""
+    static, sm, moving, mm = _slacks(cfg, inst, p)
+    inside = [jnp.max(jnp.where(mask, -jnp.max(slack, -1), 0.0), (-2, -1), initial=0.0)
+              for slack, mask in ((static, sm), (moving, mm))]
+    return jnp.maximum(*inside)
 
 
 def violation(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: jax.Array) -> jax.Array:
@@ -521,14 +529,23 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
         ws = jnp.concatenate([incumbent[None], ws])  # first: argmin keeps the first of equals
     parts = jax.vmap(lambda w: _result(cfg, inst, w))(ws)  # (R K, ...)
     own, _ = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls))(parts)
+    held = lambda excess: excess <= 1e-9
+    ranked = lambda excess: jnp.where(held(excess), 0.0, 1e6 + excess)
+    inside = lambda r: jnp.max(box_excess(cfg, inst, r.states[..., 1:, : cfg.dim]) * inst.active, -1)
+    # safety first: any depth into a box outranks every other excess, the deeper the worse
+    first = lambda depth: jnp.where(held(depth), 0.0, 1e9 * (1.0 + depth)) if cfg.safety_first else 0.0
     # per vehicle: its cheapest candidate among those that keep its own constraints
-    per_vehicle = jnp.where(own > 1e-9, 1e6 + own, 0.0) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)
+    depth = jax.vmap(lambda r: box_excess(cfg, inst, r.states[:, 1:, : cfg.dim]) * inst.active)(parts)  # (R K, C)
+    per_vehicle = first(depth) + ranked(own) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)
     pick = jnp.argmin(per_vehicle, axis=0)  # (C,)
     mixed_w = ws[pick, jnp.arange(ws.shape[1])]
     mixed = _result(cfg, inst, mixed_w)
-    joint = jnp.argmin(jnp.where(parts.violation > 1e-9, 1e6 + parts.violation, 0.0) + parts.cost)
+    joint = jnp.argmin(first(jnp.max(depth, -1)) + ranked(parts.violation) + parts.cost)
     best = jax.tree_util.tree_map(lambda a: a[joint], parts)
-    use_mixed = (mixed.violation <= 1e-9) | (mixed.violation <= best.violation)
+    use_mixed = held(mixed.violation) | (mixed.violation <= best.violation)
+    if cfg.safety_first:
+        mixed_depth, best_depth = inside(mixed), inside(best)
+        use_mixed = jnp.where(held(mixed_depth) & held(best_depth), use_mixed, mixed_depth <= best_depth)
     choose = lambda a, b: jnp.where(use_mixed, a, b)
     return jax.tree_util.tree_map(choose, mixed, best), choose(mixed_w, ws[joint])
 

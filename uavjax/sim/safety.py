@@ -25,7 +25,9 @@ FT = 0.3048
 class SafetyConfig:
     """Separation minima (m, s) and the tracking look-aheads (s) for the metrics, and the
     planning margins a `verify.Problem` gets: intruder_box, the half-size of an intruder's
-    box before its 2σ inflation (thesis threat radius 75 m); uav_separation, between
+    box before its 2σ inflation (thesis 3.34; default the NMAC distance, 500 ft: with the
+    thesis's 75 m threat radius a plan that skims the box passes 137 m from the intruder, an
+    NMAC; `safety.intruder_box=75` is the thesis's figure); uav_separation, between
     UAVs (thesis safety margin 10 m); corner_angle_deg, γ of the corner-cutting margin."""
 
     nmac_horizontal: float = 500 * FT
@@ -34,7 +36,7 @@ class SafetyConfig:
     well_clear_vertical: float = 450 * FT
     well_clear_tau: float = 35.0
     lookahead: tuple[float, float] = (10.0, 30.0)
-    intruder_box: float = 75.0
+    intruder_box: float = 500 * FT
     uav_separation: float = 10.0
     corner_angle_deg: float = 45.0
 
