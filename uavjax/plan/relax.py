@@ -531,11 +531,11 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
     own, _ = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls))(parts)
     held = lambda excess: excess <= 1e-9
     ranked = lambda excess: jnp.where(held(excess), 0.0, 1e6 + excess)
-    inside = lambda r: jnp.max(box_excess(cfg, inst, r.states[..., 1:, : cfg.dim]) * inst.active, -1)
     # safety first: any depth into a box outranks every other excess, the deeper the worse
     first = lambda depth: jnp.where(held(depth), 0.0, 1e9 * (1.0 + depth)) if cfg.safety_first else 0.0
+    depth_of = lambda r: box_excess(cfg, inst, r.states[:, 1:, : cfg.dim]) * inst.active  # (C,)
+    depth = jax.vmap(depth_of)(parts)  # (R K, C)
     # per vehicle: its cheapest candidate among those that keep its own constraints
-    depth = jax.vmap(lambda r: box_excess(cfg, inst, r.states[:, 1:, : cfg.dim]) * inst.active)(parts)  # (R K, C)
     per_vehicle = first(depth) + ranked(own) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)
     pick = jnp.argmin(per_vehicle, axis=0)  # (C,)
     mixed_w = ws[pick, jnp.arange(ws.shape[1])]
@@ -544,7 +544,7 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
     best = jax.tree_util.tree_map(lambda a: a[joint], parts)
     use_mixed = held(mixed.violation) | (mixed.violation <= best.violation)
     if cfg.safety_first:
-        mixed_depth, best_depth = inside(mixed), inside(best)
+        mixed_depth, best_depth = jnp.max(depth_of(mixed)), jnp.max(depth[joint])
         use_mixed = jnp.where(held(mixed_depth) & held(best_depth), use_mixed, mixed_depth <= best_depth)
     choose = lambda a, b: jnp.where(use_mixed, a, b)
     return jax.tree_util.tree_map(choose, mixed, best), choose(mixed_w, ws[joint])
