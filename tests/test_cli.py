@@ -66,6 +66,9 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
         ("verify.sample=-1", "verify.sample: must be 'all' or an integer >= 0, got -1"),
         ("verify.backend=slurm", "verify.backend: must be one of ('serial', 'pool', 'ray'), got 'slurm'"),
         ("verify.path=hot", "verify.path: must be one of ('warm', 'cold'), got 'hot'"),
+        ("adsb=recorded", "adsb.source: recorded reports come from a recording: they need scenario=replay"),
+        ("tracking.gate=1", "tracking.gate: must be a probability in [0, 1) (0: no gate), got 1"),
+        ("scenario.placement=there", "scenario.placement: must be one of ('in_place', 'transplant')"),
     ],
 )
 def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
@@ -76,7 +79,11 @@ def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
     assert "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("text", ["", "timestamp,icao24\n1,abc\n"])
+ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,track,vertical_rate\n"
+                   + "".join(f"{t},abc123,39.1,{-84.4 + t * 1e-4},1000,100,90,0\n" for t in range(30)))
+
+
+@pytest.mark.parametrize("text", ["", "timestamp,icao24\n1,abc\n", ONE_SHORT_TRACK])
 def test_unusable_recording_is_one_line_of_error(tmp_path, text):
     path = tmp_path / "rec.csv"
     path.write_text(text)

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from uavjax.sim.adsb import Reports
 from uavjax.sim.dynamics import Trajectory
 from uavjax.sim.safety import FT, SafetyConfig, evaluate, well_clear_violation
 from uavjax.sim.scenario import Scenario, ScenarioConfig
@@ -46,11 +47,13 @@ def encounter(uavs, intruders, box=None, popup=None, popup_reveal=0):
     return scenario, flight
 
 
-def metrics(scenario, flight, received=None):
+def metrics(scenario, flight, received=None, truth_at=None):
     truth = np.asarray(scenario.intruder)  # (T+1, I, 6)
     rec = jnp.asarray(np.ones(truth.shape[:2], bool) if received is None else received)
-    tracks = track(TRACKER, MODEL, jnp.asarray(truth[..., :3]), jnp.asarray(truth[..., 3:]), rec)
-    return evaluate(CFG, SAFETY, scenario, flight, tracks, MODEL, rec), tracks
+    reports = Reports(pos=jnp.asarray(truth[..., :3]), vel=jnp.asarray(truth[..., 3:]), received=rec)
+    tracks = track(TRACKER, MODEL, reports.pos, reports.vel, rec)
+    at = None if truth_at is None else jnp.asarray(truth_at)
+    return evaluate(CFG, SAFETY, scenario, flight, tracks, MODEL, reports, TRACKER.established_after, at), tracks
 
 
 def test_head_on_at_the_same_altitude_is_one_nmac_and_one_loss_of_well_clear():
@@ -151,3 +154,27 @@ def test_tracking_rmse_is_the_lookahead_error_of_established_tracks():
         err = np.linalg.norm(pred - turning[n:, :3], axis=-1)[ok]
         assert float(m.track_rmse[i]) == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
     assert float(m.track_rmse[1]) > float(m.track_rmse[0]) > 1.0  # a CV model lags a turn
+
+
+def test_extrapolation_baseline_and_scoring_only_where_reports_came():
+    """The last report extrapolated with its own velocity, by a plain loop; with truth_at
+    only the instants that had a report are scored (as for the recording's own reports)."""
+    uav = line([-1000, 0, 100], [20, 0, 0])
+    t = np.arange(T + 1)
+    turning = np.stack([3000 * np.sin(t / 60), 3000 * np.cos(t / 60), np.full(T + 1, 500.0)], -1)
+    turning = np.concatenate([turning, np.gradient(turning, axis=0)], -1)
+    received = np.random.default_rng(3).random((T + 1, 2)) < 0.6
+    scenario, flight = encounter([uav], [turning])
+    for truth_at in (None, received):
+        m, _ = metrics(scenario, flight, received, truth_at)
+        scored = np.ones_like(received) if truth_at is None else truth_at
+        for i, look in enumerate(SAFETY.lookahead):
+            n, errs = int(look), []
+            for k in range(T + 1 - n):
+                seen = np.flatnonzero(received[: k + 1, 0])
+                if len(seen) < TRACKER.established_after or not scored[k + n, 0]:
+                    continue
+                j = seen[-1]
+                guess = turning[j, :3] + (k + n - j) * CFG.dt * turning[j, 3:]
+                errs.append(np.linalg.norm(guess - turning[k + n, :3]))
+            assert float(m.extrapolation_rmse[i]) == pytest.approx(np.sqrt(np.mean(np.square(errs))), rel=1e-9)

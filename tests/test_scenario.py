@@ -119,7 +119,7 @@ def test_replay_family_takes_intruders_from_the_recording(tmp_path):
     path = tmp_path / "rec.csv"
     path.write_text(header + "\n".join(rows) + "\n")
     cfg = ScenarioConfig(family="replay", recording=str(path), reference=(39.1, -84.4, 0.0), horizon=50,
-                         n_intruders=(0, 3))
+                         n_intruders=(0, 3), airspace=(6000.0, 6000.0, 1500.0))  # both pass through it
     s = jax.device_get(sample(jax.random.key(0), cfg, 6))
     np.testing.assert_array_equal(s.intruder_active.sum(-1), 2)  # two aircraft, the third slot unused
     north = s.intruder[:, :, :, 1]

@@ -8,7 +8,16 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavjax.sim.tracking import TrackerConfig, axis_models, lookahead_position, predict, prior_cov, track, track_batch
+from uavjax.sim.tracking import (
+    TrackerConfig,
+    axis_models,
+    chi2_quantile,
+    lookahead_position,
+    predict,
+    prior_cov,
+    track,
+    track_batch,
+)
 
 POS_SIGMA = np.array([12.0, 12.0, 23.0])
 VEL_SIGMA = np.array([1.2, 1.2, 2.3])
@@ -143,3 +152,70 @@ def test_covariances_stay_symmetric_positive_definite(seed, model_name, use_velo
             cov = np.asarray(got.cov, np.float64)
         np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))
         assert np.all(np.linalg.eigvalsh(cov) > 0), "covariance lost positive definiteness"
+
+
+def gated_reference(cfg, model, pos, vel, received, threshold):
+    """filterpy with the innovation gate written out: a report whose positions' normalised
+    innovation squared y' S⁻¹ y exceeds `threshold` is skipped, and after `gate_reset`
+    skipped in a row a further one restarts the filter at it (prior covariance, zero
+    velocity)."""
+    T, dim = pos.shape
+    kf = full_state_filter(cfg, model, dim)
+    P0 = kf.P.copy()
+    x = np.zeros(dim * cfg.order)
+    x[0 :: cfg.order] = pos[np.argmax(received)]
+    kf.x = x
+    means, rejected, misses = [], [], 0
+    for t in range(T):
+        kf.predict()
+        bad = False
+        if received[t]:
+            z = np.stack([pos[t], vel[t]], -1).ravel() if cfg.use_velocity else pos[t]
+            at = np.arange(dim) * (2 if cfg.use_velocity else 1)  # the positions' innovations only
+            y = (z - kf.H @ kf.x)[at]
+            bad = y @ np.linalg.solve((kf.H @ kf.P @ kf.H.T + kf.R)[np.ix_(at, at)], y) > threshold
+            if bad and misses >= cfg.gate_reset:  # restart here
+                kf.x = np.zeros(dim * cfg.order)
+                kf.x[0 :: cfg.order] = pos[t]
+                kf.P = P0.copy()
+                bad, misses = False, 0
+            if not bad:
+                kf.update(z)
+            misses = misses + 1 if bad else 0
+        means.append(kf.x.reshape(dim, cfg.order).copy())
+        rejected.append(bad)
+    return np.array(means), np.array(rejected)
+
+
+def test_gate_threshold_is_the_chi2_quantile():
+    from scipy.stats import chi2
+
+    for p in (0.9, 0.99, 0.9999):
+        for dof in (1, 2, 3, 4, 6):
+            assert chi2_quantile(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-8)
+    assert TrackerConfig(gate=0.99).gate_threshold(3) == pytest.approx(chi2.ppf(0.99, 3))
+    assert TrackerConfig(gate=0.0).gate_threshold(3) == np.inf
+    with pytest.raises(ValueError, match="tracking.gate"):
+        TrackerConfig(gate=1.0)
+
+
+@pytest.mark.parametrize("model_name, use_velocity", [("cv", True), ("ca", False)])
+def test_gate_rejects_outliers_and_restarts_after_a_jump_like_filterpy(model_name, use_velocity):
+    cfg = TrackerConfig(model=model_name, use_velocity=use_velocity, gate=0.9999, gate_reset=4)
+    model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
+    pos, vel, received = reports(7, 120, 3, 0.1)
+    outliers = np.array([15, 40, 41, 70])
+    pos[outliers] += 60 * POS_SIGMA  # gross position errors
+    pos[95:] += [4000.0, -3000.0, 0.0]  # the track jumps for good: restarted after gate_reset reports
+    got = track(cfg, model, jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(received))
+    want_mean, want_rejected = gated_reference(cfg, model, pos, vel, received, cfg.gate_threshold(3))
+    np.testing.assert_array_equal(got.rejected, want_rejected)
+    np.testing.assert_allclose(got.mean, want_mean, rtol=0, atol=1e-6)
+    rejected = np.flatnonzero(got.rejected)
+    assert set(outliers[received[outliers]]) <= set(rejected)
+    after_jump = rejected[rejected >= 95]
+    assert len(after_jump) == cfg.gate_reset  # then the track restarts at the new position
+    assert np.abs(np.asarray(got.position[-1]) - pos[-1]).max() < 5 * POS_SIGMA.max()
+    ungated = track(TrackerConfig(model=model_name, use_velocity=use_velocity, gate=0.0), model,
+                    jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(received))
+    assert not np.any(ungated.rejected)

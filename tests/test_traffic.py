@@ -109,4 +109,4 @@ def test_conflict_pairs_agree_with_bluesky():
     mine, _ = ours(times, pos, vel, block=64)
     theirs, _ = bluesky_pairs(pos, vel, lambda *a: StateBased.detect(None, *a))
     assert len(theirs) > 10  # the traffic has conflicts: the comparison can fail
-    assert len(mine & theirs) / len(mine | theirs) >= 0.97, (mine ^ theirs)
+    assert mine == theirs, (mine ^ theirs)  # on the same plane (`flat_earth_latlon`): the same pairs

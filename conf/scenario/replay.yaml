@@ -1,5 +1,9 @@
-# Intruders taken from a recorded ADS-B track file (OpenSky/traffic CSV columns),
-# converted to ENU about `reference` (lat deg, lon deg, alt m; empty: the first row).
+# Intruders from a recorded ADS-B track file (OpenSky/traffic CSV columns).
+# placement: in_place puts the UAV airspace where the traffic is, around `reference`
+# (lat deg, lon deg, alt m) or, when it is empty, on the busiest box of the airspace's
+# size within the altitude `band` (m), with the aircraft that pass through it as the
+# intruders; transplant moves recorded tracks within the band onto the UAV routes with
+# the encounter family's miss distances (miss_distance, miss_vertical).
 # The bundled file is a small synthetic example in that format: point `recording` at a
 # real recording for real traffic.
 defaults:
@@ -10,6 +14,8 @@ family: replay
 dim: 3
 recording: data/adsb_example.csv
 reference: []
+placement: in_place
+band: [0.0, 1500.0]
 airspace: [6000.0, 6000.0, 1500.0]
 uav_altitude: [100.0, 600.0]
 n_intruders: [0, 6]

@@ -42,7 +42,7 @@ def build_setup(cfg):
 
     from ..grids.maps import MapError
     from ..sim.adsb import AdsbConfig
-    from ..sim.scenario import recorded_grid
+    from ..sim.replay import replay_traffic
     from ..sim.setup import PlannerConfig, Setup
     from ..sim.tracking import TrackerConfig
 
@@ -65,7 +65,7 @@ def build_setup(cfg):
         certification(cfg.verify)
         study_settings(cfg)
         if scenario.family == "replay":
-            recorded_grid(scenario.recording, tuple(scenario.reference), scenario.dt)
+            replay_traffic(scenario)  # read and placed once, here: a bad recording is one line
     except MapError as e:  # a map that is not one, a start in an obstacle, a walled-off goal: bad input
         fail(str(e).splitlines()[0], code=3)
     except (ValueError, TypeError, ContractError, RecordingError) as e:
@@ -250,7 +250,7 @@ def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tup
             part.update({f"p_{k}": v for k, v in planned.items()})
             if start == 0 and files.n_keep:
                 scenario, flight, _ = keep
-                part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items()})
+                part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items() if v is not None})
                 part["f_states"] = flight.states[: files.n_plot]
             bundles = files.bundles(start, start + files.chunk)
             if bundles:
@@ -306,6 +306,10 @@ def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[d
     results = {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0] if k[:2] in ("m_", "n_", "p_")}
     rows = scenario_rows(results, certified.rows_by_index(records))
     summary = summarise(results, setup, n, seed)
+    if setup.scenario.family == "replay":
+        from ..sim.replay import replay_traffic
+
+        summary["replay"] = replay_traffic(setup.scenario).report
     summary["certification"] = certified.summarise(records, run)
     run_s = timing["run_s"]
     summary["timing"] = {**timing, "scenarios_per_s": timing["scenarios_computed"] / run_s if run_s > 0 else None,
@@ -351,6 +355,9 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         "fuel_Ns": np.sum(r["m_fuel"], axis=1),
         "track_rmse_10s_m": r["m_track_rmse"][:, 0],
         "track_rmse_30s_m": r["m_track_rmse"][:, 1],
+        "extrapolation_rmse_10s_m": r["m_extrapolation_rmse"][:, 0],
+        "extrapolation_rmse_30s_m": r["m_extrapolation_rmse"][:, 1],
+        "rejected_reports": np.sum(r["m_rejected_reports"], axis=1),
     }
     if "p_cost" in r:
         per["relax_cost"] = r["p_cost"]
@@ -424,6 +431,10 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "fuel_Ns": _stat(r["m_fuel"][r["m_path_length"] > 0]),
         "track_rmse_10s_m": _stat(r["m_track_rmse"][:, 0]),
         "track_rmse_30s_m": _stat(r["m_track_rmse"][:, 1]),
+        "extrapolation_rmse_10s_m": _stat(r["m_extrapolation_rmse"][:, 0]),
+        "extrapolation_rmse_30s_m": _stat(r["m_extrapolation_rmse"][:, 1]),
+        "adsb_source": setup.adsb.source,
+        "rejected_reports_per_track": float(r["m_rejected_reports"].sum() / max(int(r["n_intruders"].sum()), 1)),
         **({"relax_cost": _stat(r["p_cost"].astype(float)),
             "relax_violation": _stat(r["p_violation"].astype(float)),
             "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6)),
@@ -449,9 +460,19 @@ def print_summary(s: dict, console) -> None:
     t.add_row("UAV-box incursions", pct(s["box_incursions"], s["uav_box_pairs"]))
     t.add_row("UAV-pop-up incursions", pct(s["popup_incursions"], s["uav_popup_pairs"]))
     t.add_row("UAVs arrived", f"{100 * s['arrived_fraction']:.1f} %")
-    for key, label in (("track_rmse_10s_m", "tracking RMSE at 10 s"), ("track_rmse_30s_m", "tracking RMSE at 30 s")):
-        if s[key]:
-            t.add_row(label, f"{s[key]['mean']:.1f} m")
+    for h in (10, 30):
+        kalman, last = s[f"track_rmse_{h}s_m"], s[f"extrapolation_rmse_{h}s_m"]
+        if kalman:
+            t.add_row(f"tracking RMSE at {h} s (last report extrapolated)",
+                      f"{kalman['mean']:.1f} m ({last['mean']:.1f} m)")
+    t.add_row("reports rejected by the gate per track", f"{s['rejected_reports_per_track']:.2f}")
+    replay = s.get("replay")
+    if replay:
+        why = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in replay.items()
+                        if k in ("too_short", "gaps", "outside_band", "not_through_airspace") and v)
+        t.add_row(f"recorded tracks usable ({replay['placement']})",
+                  f"{replay['usable']} of {replay['tracks']}" + (f" ({why})" if why else ""))
+        t.add_row("  stale reports dropped", f"{replay['stale_reports']:,}")
     c = s.get("certification")
     if c:
         v = c["verdicts"]

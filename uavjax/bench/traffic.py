@@ -4,8 +4,10 @@ numpy, and its C++ twin `cstatebased`) on the same aircraft states at the same i
 
 Traffic: `--aircraft` aircraft for `--seconds` s at 1-s steps, flying straight with slow
 random turns, climbs and descents in a 200 km x 200 km box between 3 and 11 km. BlueSky
-gets the very states each step, as lat/lon on WGS-84 (pymap3d) with ground speed, track,
-altitude and vertical speed; its pair (i, j) lists both orders, ours each unordered pair
+gets the very states each step, as lat/lon made by the inverse of its own flat-earth
+distance (`flat_earth_latlon`: both then measure the same plane, and what is compared is
+the detection, not two earth models) with ground speed, track, altitude and vertical
+speed; its pair (i, j) lists both orders, ours each unordered pair
 once. Agreement: |pairs in conflict at some step by both| / |by either|. Minima 5 NM /
 1,000 ft, look-ahead 300 s.
 
@@ -43,18 +45,27 @@ def synthetic(n: int, seconds: int, seed: int = 0):
     return times, pos, vel
 
 
-def bluesky_pairs(pos, vel, detect, reference=(52.0, 4.5, 0.0), lookahead=300.0):
+EARTH_RADIUS = 6371000.0  # m, BlueSky's sphere (bluesky.tools.geo)
+
+
+def flat_earth_latlon(east, north):
+    """Lat/lon (deg) about (0, 0) by the inverse of BlueSky's flat-earth distance
+    (`kwikqdrdist`): at the equator its cos(mean latitude) stays within 1.2e-4 of 1 over
+    ±100 km, so BlueSky measures the plane's own distances and bearings (to ~1 m at 5 NM)
+    instead of those of another earth model."""
+    return np.degrees(north / EARTH_RADIUS), np.degrees(east / EARTH_RADIUS)
+
+
+def bluesky_pairs(pos, vel, detect, lookahead=300.0):
     """Pairs (i < j) in conflict at some step by BlueSky's `detect`, and its time (s)."""
     from types import SimpleNamespace
-
-    import pymap3d
 
     n = pos.shape[1]
     rpz, hpz, dtl = np.full(n, 5 * 1852.0), np.full(n, 1000 * 0.3048), np.full(n, lookahead)
     ids = [str(i) for i in range(n)]
     pairs, seconds = set(), 0.0
     for p, v in zip(pos, vel):
-        lat, lon, _ = pymap3d.enu2geodetic(p[:, 0], p[:, 1], 0.0 * p[:, 0], *reference)  # z is the altitude
+        lat, lon = flat_earth_latlon(p[:, 0], p[:, 1])  # z is the altitude
         traffic = SimpleNamespace(ntraf=n, lat=np.asarray(lat), lon=np.asarray(lon), alt=p[:, 2].copy(),
                                   trk=np.degrees(np.arctan2(v[:, 0], v[:, 1])) % 360, gs=np.hypot(v[:, 0], v[:, 1]),
                                   vs=v[:, 2].copy(), id=ids)

@@ -9,7 +9,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from ..sim.adsb import Reports, sample_reports
+from ..sim.adsb import Reports, recorded_reports, sample_reports
 from ..sim.dynamics import Trajectory
 from ..sim.safety import Metrics, evaluate
 from ..sim.scenario import Scenario, sample_one
@@ -54,14 +54,19 @@ def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     _, k_adsb = jax.random.split(key)
     cfg = setup.scenario
     keys = jax.random.split(jax.random.fold_in(k_adsb, index), cfg.max_intruders)
-    one = lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x)
-    reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
+    if setup.adsb.source == "recorded":
+        reports = recorded_reports(scenario.intruder, scenario.intruder_reported)
+    else:
+        one = lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x)
+        reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
     model = setup.axis_model()
     tracks = track(setup.tracking, model, reports.pos, reports.vel, reports.received)
+    fused = reports.received & ~tracks.rejected  # what the innovation gate let in
     k_plan = jax.random.fold_in(jax.random.fold_in(key, PLAN_STREAM), index)
-    flight, planned = PLANNERS[setup.planner.name](setup, scenario, tracks, reports.received, k_plan)
-    metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, reports.received,
-                       setup.tracking.established_after)
+    flight, planned = PLANNERS[setup.planner.name](setup, scenario, tracks, fused, k_plan)
+    truth_at = reports.received if setup.adsb.source == "recorded" else None  # the reports that came
+    metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, reports,
+                       setup.tracking.established_after, truth_at)
     return Outcome(scenario, reports, tracks, flight, metrics, planned)
 
 

@@ -1,5 +1,6 @@
-"""The batched world: encounter sampling, ADS-B reports, vehicle dynamics, intruder
-tracking, the safety metrics and conflict detection over a recording (`traffic`), plus
+"""The batched world: encounter sampling (recordings placed for it by `replay`), ADS-B
+reports, vehicle dynamics, intruder tracking, the safety metrics and conflict detection
+over a recording (`traffic`), plus
 `Setup` (what one run is), which every wing imports.
 
 Axis convention: the world is TIME-MAJOR. Per scenario, everything that varies over time
@@ -13,8 +14,10 @@ verifier's contract is; the safety metrics are the one place that turns a flight
 from .._lazy import exports
 
 __getattr__, __dir__, __all__ = exports(__name__, {
-    ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "sample_reports"),
+    ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "recorded_reports",
+              "sample_reports"),
     ".dynamics": ("Trajectory", "VehicleLimits", "discretize", "rollout"),
+    ".replay": ("ReplayTraffic", "replay_traffic"),
     ".safety": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
     ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
     ".setup": ("PlannerConfig", "Setup"),

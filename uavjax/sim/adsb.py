@@ -30,6 +30,7 @@ R95_1D = 1.959963984540054
 
 FT = 0.3048
 KT = 1852.0 / 3600.0
+SOURCES = ("model", "recorded")
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,9 @@ class AdsbConfig:
     dropout_rate: long-run fraction of reports lost; burst_length_s: mean length of a
     loss burst (the minimum, 1 / (1 - dropout_rate) reports, is i.i.d. loss);
     outlier_prob, outlier_scale: chance of a gross position error and its σ multiple.
+    source: "model" draws the reports from the true tracks by the model above;
+    "recorded" takes the replay family's recording's own reports (its times, gaps and
+    values: `recorded_reports`), the model then only gives the tracker its noise levels.
     """
 
     rate_hz: float = 1.0
@@ -52,8 +56,11 @@ class AdsbConfig:
     burst_length_s: float = 3.0
     outlier_prob: float = 0.0
     outlier_scale: float = 10.0
+    source: str = "model"
 
     def __post_init__(self):
+        if self.source not in SOURCES:
+            raise ValueError(f"adsb.source: must be one of {SOURCES}, got {self.source!r}")
         if self.nacp not in NACP_EPU_M:
             raise ValueError(f"adsb.nacp: must be an integer 1..11, got {self.nacp!r}")
         if self.nacv not in NACV_HORIZONTAL_MS:
@@ -154,6 +161,14 @@ def sample_reports(key, cfg: AdsbConfig, dt: float, truth: jax.Array) -> Reports
     pos = p_true - cfg.latency_s * v_true + jnp.where(outlier, gross, noise)
     vel = v_true + jax.random.normal(k_vel, (n, dim), truth.dtype) * sv
     return Reports(pos=pos, vel=vel, received=received)
+
+
+def recorded_reports(truth: jax.Array, reported: jax.Array) -> Reports:
+    """The recording's own reports of intruders replayed from it: truth (T+1, ..., 2d),
+    whose values at the steps with a report ARE the reports (`replay.on_grid`), and
+    reported (T+1, ...) those steps."""
+    dim = truth.shape[-1] // 2
+    return Reports(pos=truth[..., :dim], vel=truth[..., dim:], received=reported)
 
 
 # ---------------------------------------------------------------- recorded data

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from .adsb import Reports
 from .dynamics import Trajectory, safe_norm, signed_box_distance
 from .scenario import Scenario, ScenarioConfig
 from .tracking import AxisModel, Track, lookahead_position
@@ -62,8 +63,12 @@ class Metrics:
     first step within the goal tolerance as a Euclidean radius, -1 if never (a metric of
     the flight: not the MILP's arrival step, which holds a per-axis window until T);
     path_length: (..., C) m;
-    fuel: (..., C) N s (Σ|f|₁ dt); track_rmse: (..., 2) m, RMSE of the position predicted
-    at the two look-aheads (NaN when no established track has a look-ahead in the horizon).
+    fuel: (..., C) N s (Σ|f|₁ dt); track_rmse: (..., 2) m, RMSE of the position the
+    tracker predicts at the two look-aheads (NaN when no established track has a
+    look-ahead in the horizon); extrapolation_rmse: (..., 2) m, the same for the last
+    report extrapolated with its own velocity (the baseline a filter must beat);
+    rejected_reports: (..., I) reports of each intruder the tracker's innovation gate
+    rejected (0 where none exists).
     """
 
     min_horizontal: jax.Array
@@ -78,6 +83,8 @@ class Metrics:
     path_length: jax.Array
     fuel: jax.Array
     track_rmse: jax.Array
+    extrapolation_rmse: jax.Array
+    rejected_reports: jax.Array
 
 
 def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
@@ -140,22 +147,32 @@ def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p
     return lowest, n_nmac, n_wcv
 
 
-def _track_rmse(model: AxisModel, track: Track, scenario: Scenario, received, dim: int, dt: float,
-                lookahead: float, established_after: int):
-    """() m the RMSE of the position the tracker predicts `lookahead` s ahead, over the
-    established tracks of active intruders; NaN when none has a look-ahead in the horizon."""
-    p_i = scenario.intruder[..., :dim]
+def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports: Reports, truth_at,
+                     dim: int, dt: float, lookahead: float, established_after: int):
+    """() m each: the RMSE of the position the tracker predicts `lookahead` s ahead, and of
+    the last report extrapolated with its own velocity to the same instant, from every
+    step of an established track of an active intruder to a step `truth_at` (T+1, I)
+    marks; NaN when there is none in the horizon."""
     steps = int(round(lookahead / dt))
-    n = p_i.shape[0]
+    n = scenario.intruder.shape[0]
     if steps >= n:
-        return jnp.nan
-    pred = lookahead_position(model, track, steps)[: n - steps]  # (n-steps, I, d)
-    truth = p_i[steps:]
-    fused = jnp.cumsum(received.astype(jnp.int32), axis=0)[: n - steps]
-    ok = (fused >= established_after) & scenario.intruder_active[None]
-    err2 = jnp.sum((pred - truth) ** 2, -1)
-    count = jnp.sum(ok)
-    return jnp.where(count > 0, jnp.sqrt(jnp.sum(jnp.where(ok, err2, 0.0)) / jnp.maximum(count, 1)), jnp.nan)
+        return jnp.nan, jnp.nan
+    fused = reports.received if track.rejected is None else reports.received & ~track.rejected
+    established = jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after
+    ok = (established & scenario.intruder_active[None])[: n - steps] & truth_at[steps:]
+    truth = scenario.intruder[steps:, :, :dim]
+    kalman = lookahead_position(model, track, steps)[: n - steps]
+    step = jnp.arange(n)[:, None]
+    last = jax.lax.cummax(jnp.where(reports.received, step, 0), axis=0)  # the latest report's step
+    take = lambda a: jnp.take_along_axis(a, last[..., None], axis=0)
+    extrapolated = (take(reports.pos) + ((step + steps - last) * dt)[..., None] * take(reports.vel))[: n - steps]
+
+    def rmse(predicted):
+        err2 = jnp.where(ok, jnp.sum((predicted - truth) ** 2, -1), 0.0)
+        count = jnp.sum(ok)
+        return jnp.where(count > 0, jnp.sqrt(jnp.sum(err2) / jnp.maximum(count, 1)), jnp.nan)
+
+    return rmse(kalman), rmse(extrapolated)
 
 
 def evaluate(
@@ -165,12 +182,15 @@ def evaluate(
     flight: Trajectory,
     track: Track,
     model: AxisModel,
-    received: jax.Array,
+    reports: Reports,
     established_after: int = 3,
+    truth_at: jax.Array | None = None,
 ) -> Metrics:
     """Metrics of ONE scenario. `track` (T+1, I, ...) is the tracker's output for it from
-    the reports marked in `received` (T+1, I); a track counts for the tracking error once
-    `established_after` reports were fused."""
+    `reports` (all that came; the tracker fused those its gate did not reject); a track
+    counts for the tracking error once `established_after` reports were fused, scored against the
+    truth at the steps `truth_at` (T+1, I) marks (default: every step; for the
+    recording's own reports, the steps where a report came)."""
     dim, dt, inf = cfg.dim, cfg.dt, jnp.inf
     p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d): the flight turned time-major
     v_u = jnp.swapaxes(flight.states[..., dim:], 0, 1)
@@ -188,7 +208,9 @@ def evaluate(
     arrival = jnp.where(scenario.uav_active, arrival, -1)
     length = jnp.sum(safe_norm(jnp.diff(p_u, axis=0)), 0)
     fuel = jnp.sum(jnp.abs(flight.controls), axis=(-1, -2)) * dt
-    rmse = [_track_rmse(model, track, scenario, received, dim, dt, x, established_after) for x in safety.lookahead]
+    truth_at = jnp.ones(reports.received.shape, bool) if truth_at is None else truth_at
+    errors = [_tracking_errors(model, track, scenario, reports, truth_at, dim, dt, x, established_after)
+              for x in safety.lookahead]
 
     return Metrics(
         min_horizontal=jnp.where(pair, horiz, inf),
@@ -202,5 +224,8 @@ def evaluate(
         reached_goal_step=arrival,
         path_length=jnp.where(scenario.uav_active, length, 0.0),
         fuel=jnp.where(scenario.uav_active, fuel, 0.0),
-        track_rmse=jnp.stack(rmse),
+        track_rmse=jnp.stack([e[0] for e in errors]),
+        extrapolation_rmse=jnp.stack([e[1] for e in errors]),
+        rejected_reports=jnp.zeros(scenario.intruder_active.shape, jnp.int32) if track.rejected is None else
+        jnp.where(scenario.intruder_active, jnp.sum(track.rejected, 0), 0),
     )

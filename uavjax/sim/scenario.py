@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache, partial
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import VehicleLimits
+from .replay import PLACEMENTS, replay_traffic
 
 FAMILIES = ("encounter", "replay")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
@@ -60,6 +61,8 @@ class ScenarioConfig:
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
     recording: str = ""
     reference: tuple[float, ...] = ()
+    placement: str = "in_place"
+    band: tuple[float, float] = (0.0, 1500.0)
 
     def __post_init__(self):
         def bad(name, why):
@@ -110,6 +113,10 @@ class ScenarioConfig:
             bad("recording", "the replay family needs the path of a recorded ADS-B CSV")
         if self.reference and len(self.reference) != 3:
             bad("reference", f"must be (lat deg, lon deg, alt m), got {self.reference}")
+        if self.placement not in PLACEMENTS:
+            bad("placement", f"must be one of {PLACEMENTS}, got {self.placement!r}")
+        if len(self.band) != 2 or not self.band[0] < self.band[1]:
+            bad("band", f"must be an altitude range (lo, hi) m with lo < hi, got {tuple(self.band)}")
 
     @property
     def max_uavs(self) -> int:
@@ -160,6 +167,7 @@ class Scenario:
     popup_reveal: jax.Array
     popup_active: jax.Array
     index: jax.Array
+    intruder_reported: jax.Array | None = None
 
 
 def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
@@ -199,26 +207,32 @@ def _sample_uavs(key, cfg: ScenarioConfig):
     active = _count_mask(keys[0], cfg.n_uavs, C)
     together = cfg.formation != "none"
     extent = np.abs(formation_offsets(cfg.formation, C, cfg.formation_spacing)).max() if together else 0.0
-    span = 0.45 * min(cfg.airspace[:2]) - extent  # the whole formation stays inside the airspace
     n_routes = 1 if together else C
+    cruise = _uniform(keys[5], cfg.uav_cruise, (n_routes,))
+    z0 = _uniform(keys[3], cfg.uav_altitude, (n_routes, 1))
+    z1 = _uniform(keys[4], cfg.uav_altitude, (n_routes, 1))
+    # The whole formation stays inside the airspace, and every route (its climb included)
+    # is flown at cruise speed within 90 % of the horizon.
+    room = 0.45 * min(cfg.airspace[:2]) - extent
+    reach = 0.9 * cruise[:, None] * cfg.horizon * cfg.dt
+    climb = (z1 - z0) if dim == 3 else jnp.zeros_like(z0)
+    span = jnp.minimum(room, 0.5 * jnp.sqrt(jnp.maximum(reach**2 - climb**2, 0.0)))
     theta = jax.random.uniform(keys[1], (n_routes,), maxval=2 * math.pi)
-    lateral = jax.random.uniform(keys[2], (n_routes,), minval=-0.3, maxval=0.3) * span
+    lateral = jax.random.uniform(keys[2], (n_routes,), minval=-0.3, maxval=0.3)[:, None] * room
     along = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
     cross = jnp.stack([-jnp.sin(theta), jnp.cos(theta)], -1)
-    start = -span * along + lateral[:, None] * cross
-    goal = span * along + lateral[:, None] * cross
+    start = -span * along + lateral * cross
+    goal = span * along + lateral * cross
     if together:
         off = jnp.asarray(formation_offsets(cfg.formation, C, cfg.formation_spacing))
         shift = off[:, :1] * along + off[:, 1:] * cross
         start, goal = start + shift, goal + shift
     if dim == 3:
-        z0 = _uniform(keys[3], cfg.uav_altitude, (n_routes, 1))
-        z1 = _uniform(keys[4], cfg.uav_altitude, (n_routes, 1))
         start = jnp.concatenate([start, jnp.broadcast_to(z0, (start.shape[0], 1))], -1)
         goal = jnp.concatenate([goal, jnp.broadcast_to(z1, (goal.shape[0], 1))], -1)
     start = jnp.broadcast_to(start, (C, dim))
     goal = jnp.broadcast_to(goal, (C, dim))
-    cruise = jnp.broadcast_to(_uniform(keys[5], cfg.uav_cruise, (n_routes,)), (C,))
+    cruise = jnp.broadcast_to(cruise, (C,))
     direction = (goal - start) / jnp.linalg.norm(goal - start, axis=-1, keepdims=True)
     state = jnp.concatenate([start, cruise[:, None] * direction], -1)
     return state, goal, cruise, active
@@ -262,20 +276,30 @@ def intruder_track(cfg: ScenarioConfig, anchor_step, anchor_state, speed, headin
     return jnp.concatenate([pos, vel], -1)
 
 
+def _anchor(k_target, k_step, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
+    """Where an intruder meets the UAVs: a random active UAV and a step within the
+    encounter window; returns (step, the UAV's nominal position then (d,) m, its nominal
+    velocity then (d,) m/s: zero once it reached its goal)."""
+    dim = cfg.dim
+    target = jax.random.categorical(k_target, jnp.where(uav_active, 0.0, -jnp.inf))
+    step = _random_step(k_step, cfg.encounter_window, cfg.horizon)
+    start, goal = uav_state[target, :dim], uav_goal[target]
+    leg = goal - start
+    length = jnp.linalg.norm(leg)
+    cruise = jnp.linalg.norm(uav_state[target, dim:])
+    flown = cruise * step * cfg.dt
+    nominal = start + leg / length * jnp.minimum(flown, length)
+    return step, nominal, jnp.where(flown < length, uav_state[target, dim:], 0.0)
+
+
 def _sample_intruders(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
-    I, dim, T = cfg.max_intruders, cfg.dim, cfg.horizon
+    I, dim = cfg.max_intruders, cfg.dim
     k_n, k_each = jax.random.split(key)
     active = _count_mask(k_n, cfg.n_intruders, I)
 
     def one(k):
         ks = jax.random.split(k, 9)
-        target = jax.random.categorical(ks[0], jnp.where(uav_active, 0.0, -jnp.inf))
-        step = _random_step(ks[1], cfg.encounter_window, T)
-        start, goal = uav_state[target, :dim], uav_goal[target]
-        leg = goal - start
-        length = jnp.linalg.norm(leg)
-        cruise = jnp.linalg.norm(uav_state[target, dim:])
-        nominal = start + leg / length * jnp.minimum(cruise * step * cfg.dt, length)
+        step, nominal, _ = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
         miss = jax.random.normal(ks[2], (dim,)) * jnp.array([cfg.miss_distance] * 2 + [cfg.miss_vertical] * (dim - 2))
         motion = jax.random.categorical(ks[3], jnp.log(jnp.asarray(cfg.motion_probs)))
         omega = jnp.where(motion == 1, _uniform(ks[4], (-1, 1)) * math.radians(cfg.intruder_turn_rate_deg), 0.0)
@@ -289,42 +313,67 @@ def _sample_intruders(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active)
     return jnp.swapaxes(tracks, 0, 1), active
 
 
-@lru_cache(maxsize=8)
-def recorded_grid(path: str, reference: tuple, dt: float):
-    """A recording on a regular time grid: truth (n_tracks, n_steps, 6), valid (n_tracks, n_steps)."""
-    from .adsb import read_recording, resample
-
-    rec = read_recording(path, tuple(reference) if reference else None)
-    end = max(float(t.time[-1]) for t in rec.tracks)
-    times = np.arange(0.0, end + dt / 2, dt)
-    truth, valid = zip(*(resample(t, times) for t in rec.tracks))
-    return np.stack(truth), np.stack(valid), rec
+def _recorded_window(traffic, cfg: ScenarioConfig, row, tracks):
+    """Steps of window `row` of the placed recording for the given tracks, time-major:
+    states (T+1, k, 2d) [p m, v m/s] and reported (T+1, k)."""
+    n, dim = cfg.horizon + 1, cfg.dim
+    start = jnp.asarray(traffic.starts)[row]
+    take = lambda a: jnp.swapaxes(jax.lax.dynamic_slice_in_dim(jnp.asarray(a)[tracks], start, n, axis=1), 0, 1)
+    states = take(traffic.truth).astype(jax.dtypes.canonicalize_dtype(float))  # kept as float32, computed as the rest
+    return jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1), take(traffic.reported)
 
 
-def _replay_intruders(key, cfg: ScenarioConfig):
-    """Intruders taken from a recording: a random window, the tracks seen throughout it."""
-    truth, valid, _ = recorded_grid(cfg.recording, tuple(cfg.reference), cfg.dt)
-    n_tracks, n_grid = valid.shape
-    n = cfg.horizon + 1
-    if n_grid < n:
-        raise ValueError(
-            f"scenario.recording: {n_grid} steps of {cfg.dt:g} s recorded, the horizon needs {n}"
-        )
-    I, dim = cfg.max_intruders, cfg.dim
-    k_w, k_tie = jax.random.split(key)
-    start = jax.random.randint(k_w, (), 0, n_grid - n + 1)
-    window = jax.lax.dynamic_slice_in_dim(jnp.asarray(valid), start, n, axis=1)
-    whole = jnp.all(window, axis=1)
-    score = whole + 0.5 * jax.random.uniform(k_tie, (n_tracks,))
-    pick = jax.lax.top_k(score, min(I, n_tracks))[1]
-    states = jax.lax.dynamic_slice_in_dim(jnp.asarray(truth, jnp.float32), start, n, axis=1)[pick]
-    states = jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1)
-    active = whole[pick]
-    if I > n_tracks:  # fewer recorded aircraft than slots: pad with inactive copies
+def _replay_in_place(key, cfg: ScenarioConfig):
+    """Intruders as recorded: a random window, the aircraft passing through the airspace
+    within the altitude band during it (`replay`), at most `max_intruders` of them."""
+    traffic = replay_traffic(cfg)
+    n_tracks, I = traffic.truth.shape[0], cfg.max_intruders
+    k_w, k_pick = jax.random.split(key)
+    row = jax.random.randint(k_w, (), 0, len(traffic.starts))
+    member = jnp.asarray(traffic.members)[row]
+    pick = jax.lax.top_k(member + 0.5 * jax.random.uniform(k_pick, (n_tracks,)), min(I, n_tracks))[1]
+    states, reported = _recorded_window(traffic, cfg, row, pick)
+    active = member[pick]
+    if I > n_tracks:  # fewer usable aircraft than slots: pad with inactive copies
         pad = I - n_tracks
-        states = jnp.concatenate([states, jnp.repeat(states[:1], pad, 0)])
+        states = jnp.concatenate([states, jnp.repeat(states[:, :1], pad, 1)], 1)
+        reported = jnp.concatenate([reported, jnp.repeat(reported[:, :1], pad, 1)], 1)
         active = jnp.concatenate([active, jnp.zeros(pad, bool)])
-    return jnp.swapaxes(states, 0, 1), active
+    return states, active, reported
+
+
+def _replay_transplant(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
+    """Recorded tracks moved onto the UAV routes: each intruder is a random usable window
+    of a random track, turned about the vertical by a random angle and translated so that
+    at a step of the encounter window it passes a UAV's nominal position at a miss
+    distance ACROSS the relative track, N(0, miss_distance) horizontally and
+    N(0, miss_vertical) vertically: for straight motion that step is the closest approach."""
+    traffic = replay_traffic(cfg)
+    I, dim = cfg.max_intruders, cfg.dim
+    k_n, k_each = jax.random.split(key)
+    active = _count_mask(k_n, cfg.n_intruders, I)
+
+    def one(k):
+        ks = jax.random.split(k, 7)
+        step, nominal, v_uav = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
+        row = jax.random.randint(ks[2], (), 0, len(traffic.starts))
+        track_ = jax.random.categorical(ks[3], jnp.where(jnp.asarray(traffic.members)[row], 0.0, -jnp.inf))
+        states, reported = _recorded_window(traffic, cfg, row, track_[None])
+        states, reported = states[:, 0], reported[:, 0]
+        psi = jax.random.uniform(ks[4], maxval=2 * math.pi)
+        turn = jnp.array([[jnp.cos(psi), -jnp.sin(psi)], [jnp.sin(psi), jnp.cos(psi)]])
+        p_h, v_h = states[:, :2] @ turn.T, states[:, dim : dim + 2] @ turn.T
+        rel = v_h[step] - v_uav[:2]
+        across = jnp.array([-rel[1], rel[0]]) / jnp.maximum(jnp.linalg.norm(rel), 1e-9)
+        p_h = p_h - p_h[step] + nominal[:2] + jax.random.normal(ks[5]) * cfg.miss_distance * across
+        parts = [p_h]
+        if dim == 3:
+            miss_v = jax.random.normal(ks[6]) * cfg.miss_vertical
+            parts.append(states[:, 2:3] - states[step, 2] + nominal[2] + miss_v)
+        return jnp.concatenate(parts + [v_h, states[:, dim + 2 :]], -1), reported
+
+    tracks, reported = jax.vmap(one)(jax.random.split(k_each, I))  # (I, T+1, 2d), (I, T+1)
+    return jnp.swapaxes(tracks, 0, 1), active, jnp.swapaxes(reported, 0, 1)
 
 
 def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
@@ -337,8 +386,11 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
     box_lo, box_hi, box_active = _sample_boxes(k_box, cfg, cfg.n_boxes, points, points_active)
     pop_lo, pop_hi, pop_active = _sample_boxes(k_pop, cfg, cfg.n_popups, points, points_active)
     reveal = _random_step(k_rev, cfg.popup_reveal, cfg.horizon, (cfg.n_popups[1],))
-    if cfg.family == "replay":
-        intruder, intruder_active = _replay_intruders(k_int, cfg)
+    reported = None
+    if cfg.family == "replay" and cfg.placement == "in_place":
+        intruder, intruder_active, reported = _replay_in_place(k_int, cfg)
+    elif cfg.family == "replay":
+        intruder, intruder_active, reported = _replay_transplant(k_int, cfg, state, goal, uav_active)
     else:
         intruder, intruder_active = _sample_intruders(k_int, cfg, state, goal, uav_active)
     return Scenario(
@@ -356,6 +408,7 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
         popup_reveal=reveal,
         popup_active=pop_active,
         index=jnp.asarray(index, jnp.int32),
+        intruder_reported=reported,
     )
 
 

@@ -105,6 +105,9 @@ class Setup:
     def __post_init__(self):
         self.adsb.period_steps(self.scenario.dt)
         self.adsb.channel(self.scenario.dt)
+        if self.adsb.source == "recorded" and self.scenario.family != "replay":
+            raise ValueError(f"adsb.source: recorded reports come from a recording: they need scenario=replay, "
+                             f"got scenario.family={self.scenario.family!r}")
         if self.planner.name != "straight":
             replan_steps(self)
 

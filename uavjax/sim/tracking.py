@@ -8,13 +8,18 @@ EXACTLY into d filters of k = 2 (CV) or 3 (CA) states; x and y, with equal noise
 the same reports, even share one covariance. The tests compare with filterpy's full
 2d- or 3d-state filter.
 
-Missing reports skip the update (masked update). Covariances are symmetric by
-construction and updated in a cancellation-free form, so they stay positive definite.
+Missing reports skip the update (masked update), and so do the reports the innovation
+gate rejects (`TrackerConfig.gate`: a χ² test of the position's normalised innovation;
+after `gate_reset` rejections in a row, a further report outside the gate restarts the
+track from itself). Covariances
+are symmetric by construction and updated in a cancellation-free form, so they stay
+positive definite.
 Everything is time-major, (T, ..., d), like `Scenario.intruder`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 
@@ -32,7 +37,13 @@ class TrackerConfig:
     model: "cv" or "ca"; accel_psd_h / accel_psd_v: process-noise spectral density
     (m²/s³ for CV, m²/s⁵ for CA) horizontally / vertically; use_velocity: fuse the
     reported velocity too; init_*_sigma: prior standard deviations (m, m/s, m/s²)
-    about the first received report; established_after: reports before a track counts.
+    about the first received report; established_after: reports before a track counts;
+    gate: the probability with which a report that fits the model passes the innovation
+    gate (a χ² test of the position's normalised innovation squared over every axis; the
+    reported velocity is not gated: a turn moves it beyond a CV model's expectation long
+    before the position; 0: every report is fused); gate_reset: rejections in a row after
+    which a further report outside the gate restarts the track from itself (the track
+    jumped for good: a single outlier is rejected, a second in a row is the new position).
     """
 
     model: str = "cv"
@@ -43,10 +54,16 @@ class TrackerConfig:
     init_vel_sigma: float = 150.0
     init_acc_sigma: float = 5.0
     established_after: int = 3
+    gate: float = 0.9999
+    gate_reset: int = 1
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise ValueError(f"tracking.model: must be one of {MODELS}, got {self.model!r}")
+        if not 0 <= self.gate < 1:
+            raise ValueError(f"tracking.gate: must be a probability in [0, 1) (0: no gate), got {self.gate!r}")
+        if self.gate_reset < 1:
+            raise ValueError(f"tracking.gate_reset: must be >= 1, got {self.gate_reset!r}")
         for name in ("accel_psd_h", "accel_psd_v", "init_pos_sigma", "init_vel_sigma", "init_acc_sigma"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"tracking.{name}: must be > 0, got {getattr(self, name)}")
@@ -55,6 +72,34 @@ class TrackerConfig:
     def order(self) -> int:
         """States per axis k: 2 (p, v) or 3 (p, v, a)."""
         return 2 if self.model == "cv" else 3
+
+    def gate_threshold(self, dim: int) -> float:
+        """The χ² quantile of `gate` with one degree of freedom per axis (inf: no gate)."""
+        if self.gate == 0:
+            return math.inf
+        return chi2_quantile(self.gate, dim)
+
+
+def chi2_cdf(x: float, dof: int) -> float:
+    """P(χ²_dof <= x): the regularised lower incomplete gamma P(dof/2, x/2) by its series."""
+    if x <= 0:
+        return 0.0
+    a, y = dof / 2, x / 2
+    term = math.exp(a * math.log(y) - y - math.lgamma(a + 1))
+    total, n = term, 1
+    while term > 1e-17 * total:
+        term *= y / (a + n)
+        total, n = total + term, n + 1
+    return min(total, 1.0)
+
+
+def chi2_quantile(p: float, dof: int) -> float:
+    """x with P(χ²_dof <= x) = p, by bisection (to 1e-10 relative)."""
+    lo, hi = 0.0, 10.0 * dof + 100.0
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if chi2_cdf(mid, dof) < p else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["Q", "R"], meta_fields=["order", "dt"])
@@ -89,13 +134,15 @@ class Track:
 
     position: (T, ..., d) m; velocity: (T, ..., d) m/s; acceleration: (T, ..., d) m/s²
     for the CA model, else None; cov: (T, ..., d, k, k) per-axis covariance of
-    [p, v(, a)], None when the filter ran without keeping it.
+    [p, v(, a)], None when the filter ran without keeping it; rejected: (T, ...) bool,
+    the received reports the innovation gate kept out.
     """
 
     position: jax.Array
     velocity: jax.Array
     acceleration: jax.Array | None = None
     cov: jax.Array | None = None
+    rejected: jax.Array | None = None
 
     @property
     def mean(self) -> jax.Array:
@@ -280,16 +327,33 @@ def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bo
     zero = jnp.zeros(batch, pos.dtype)
     x0 = [[origin[..., a] - frame[..., a]] + [zero] * (k - 1) for a in range(dim)]
 
+    threshold = cfg.gate_threshold(dim)
+
     def step(carry, inputs):
-        x, P = carry
+        x, P, misses = carry
         p_t, v_t, r_t = inputs
+        z = [[p_t[..., a] - frame[..., a]] + ([v_t[..., a]] if cfg.use_velocity else []) for a in range(dim)]
+        x_pred = [_predict_mean(F, x[a]) for a in range(dim)]
+        P_pred = [_predict_cov(F, Q, P_g) for (_, Q, _), P_g in zip(groups, P)]
+        fused = r_t
+        if math.isfinite(threshold):  # the position's normalised innovation squared over every axis
+            nis = 0.0
+            for (axes, _, R), P_g in zip(groups, P_pred):
+                for a in axes:
+                    nis = nis + (z[a][0] - x_pred[a][0]) ** 2 / (P_g[0][0] + R[0][0])
+            outside = nis > threshold
+            restart = r_t & outside & (misses >= cfg.gate_reset)  # the track jumped: start again here
+            fused = r_t & (~outside | restart)
+            x_pred = [[jnp.where(restart, z[a][0] if i == 0 else 0.0, v) for i, v in enumerate(x_pred[a])]
+                      for a in range(dim)]
+            P_pred = [[[jnp.where(restart, p0, v) for p0, v in zip(r0, r)] for r0, r in zip(P0, P_g)] for P_g in P_pred]
+        misses = jnp.where(r_t, jnp.where(fused, 0, misses + 1), misses)
         x_new, P_new, cov_axes = [None] * dim, [], [None] * dim
-        for (axes, Q, R), P_g in zip(groups, P):
-            K, P_g = _gain_and_update(R, _predict_cov(F, Q, P_g), r_t)
+        for (axes, _, R), P_g in zip(groups, P_pred):
+            K, P_g = _gain_and_update(R, P_g, fused)
             P_new.append(P_g)
             for a in axes:
-                z = [p_t[..., a] - frame[..., a]] + ([v_t[..., a]] if cfg.use_velocity else [])
-                x_new[a] = _update_mean(_predict_mean(F, x[a]), z, K)
+                x_new[a] = _update_mean(x_pred[a], z[a], K)
                 cov_axes[a] = P_g
         # written per state as (..., d): stacking over the axes inside the step costs no pass
         states = [jnp.stack([x_new[a][s] for a in range(dim)], -1) for s in range(k)]
@@ -297,13 +361,13 @@ def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bo
         cov = None
         if keep_cov:
             cov = jnp.stack([jnp.stack([jnp.stack(row, -1) for row in c], -2) for c in cov_axes], -3)
-        return (x_new, P_new), (states, cov)
+        return (x_new, P_new, misses), (states, cov, r_t & ~fused)
 
     P0s = [P0 for _ in groups]
-    _, (states, cov) = jax.lax.scan(step, (x0, P0s), (pos, vel, received))
-    return Track(
-        position=states[0], velocity=states[1], acceleration=states[2] if k == 3 else None, cov=cov
-    )
+    misses0 = jnp.zeros(batch, jnp.int32)
+    _, (states, cov, rejected) = jax.lax.scan(step, (x0, P0s, misses0), (pos, vel, received))
+    return Track(position=states[0], velocity=states[1], acceleration=states[2] if k == 3 else None, cov=cov,
+                 rejected=rejected)
 
 
 @partial(jax.jit, static_argnames=("cfg", "keep_cov"))
