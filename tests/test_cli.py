@@ -174,9 +174,11 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import signal
     import time
 
-    # SMALL's chunk and horizon: the compile is SMALL's, loaded from the session's cache
-    args = ["eval", "planner=straight", "n_scenarios=256", "chunk_size=16", "scenario.horizon=40", "progress=false", "plot=false",
-            "hydra.run.dir=run"]
+    # SMALL's chunk and horizon: the compile is SMALL's, loaded from the session's cache. A
+    # chunk takes milliseconds: 128 of them leave the interrupt time to land mid-run.
+    n = 2048
+    args = ["eval", "planner=straight", f"n_scenarios={n}", "chunk_size=16", "scenario.horizon=40", "progress=false",
+            "plot=false", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     proc = subprocess.Popen([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -186,12 +188,12 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     saved = len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz")))
-    assert 2 <= saved < 16 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(err.split())
+    assert 2 <= saved < n // 16 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(err.split())
     again = subprocess.run([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())
-    assert summary["timing"]["scenarios_computed"] == 256 - 16 * saved
+    assert summary["timing"]["scenarios_computed"] == n - 16 * saved
 
 
 def test_scenarios_without_intruders_boxes_or_popups(tmp_path):

@@ -37,7 +37,7 @@ def main(argv=None):
     n, n_int, T = args.scenarios, args.intruders, args.reports
     scen_cfg = ScenarioConfig(horizon=T - 1, n_intruders=(n_int, n_int), n_uavs=(1, 1))
     adsb = AdsbConfig()
-    tracker = TrackerConfig()
+    tracker = TrackerConfig(gate=0.0)  # filterpy's filter has no innovation gate: the same filter on both sides
     dim = scen_cfg.dim
     key = jax.random.key(0)
     scenarios = sample(key, scen_cfg, n)

@@ -318,7 +318,13 @@ def _recorded_window(traffic, cfg: ScenarioConfig, row, tracks):
     states (T+1, k, 2d) [p m, v m/s] and reported (T+1, k)."""
     n, dim = cfg.horizon + 1, cfg.dim
     start = jnp.asarray(traffic.starts)[row]
-    take = lambda a: jnp.swapaxes(jax.lax.dynamic_slice_in_dim(jnp.asarray(a)[tracks], start, n, axis=1), 0, 1)
+
+    def take(a):  # (T+1, k, ...): one slice per track, never a whole recorded track
+        a = jnp.asarray(a)
+        at = lambda k: tuple(jnp.asarray(i, jnp.int32) for i in (k, start) + (0,) * (a.ndim - 2))
+        one = lambda k: jax.lax.dynamic_slice(a, at(k), (1, n) + a.shape[2:])[0]
+        return jnp.swapaxes(jax.vmap(one)(tracks), 0, 1)
+
     states = take(traffic.truth).astype(jax.dtypes.canonicalize_dtype(float))  # kept as float32, computed as the rest
     return jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1), take(traffic.reported)
 

@@ -11,9 +11,8 @@ the same reports, even share one covariance. The tests compare with filterpy's f
 Missing reports skip the update (masked update), and so do the reports the innovation
 gate rejects (`TrackerConfig.gate`: a χ² test of the position's normalised innovation;
 after `gate_reset` rejections in a row, a further report outside the gate restarts the
-track from itself). Covariances
-are symmetric by construction and updated in a cancellation-free form, so they stay
-positive definite.
+track from itself). Covariances are symmetric by construction and updated in a
+cancellation-free form, so they stay positive definite.
 Everything is time-major, (T, ..., d), like `Scenario.intruder`.
 """
 
@@ -346,7 +345,8 @@ def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bo
             fused = r_t & (~outside | restart)
             x_pred = [[jnp.where(restart, z[a][0] if i == 0 else 0.0, v) for i, v in enumerate(x_pred[a])]
                       for a in range(dim)]
-            P_pred = [[[jnp.where(restart, p0, v) for p0, v in zip(r0, r)] for r0, r in zip(P0, P_g)] for P_g in P_pred]
+            P_pred = [[[jnp.where(restart, p0, v) for p0, v in zip(r0, r)] for r0, r in zip(P0, P_g)]
+                      for P_g in P_pred]
         misses = jnp.where(r_t, jnp.where(fused, 0, misses + 1), misses)
         x_new, P_new, cov_axes = [None] * dim, [], [None] * dim
         for (axes, _, R), P_g in zip(groups, P_pred):
