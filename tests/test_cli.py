@@ -180,8 +180,11 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     args = ["eval", "planner=straight", f"n_scenarios={n}", "chunk_size=16", "scenario.horizon=40", "progress=false",
             "plot=false", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    # a shell that starts the suite in the background hands it SIGINT ignored, and Python
+    # then never raises KeyboardInterrupt: give the run Ctrl-C's default back
     proc = subprocess.Popen([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz"))) < 2 and time.time() < deadline:
         time.sleep(0.1)
