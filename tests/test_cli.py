@@ -181,10 +181,11 @@ def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
             "plot=false", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     # a shell that starts the suite in the background hands it SIGINT ignored, and Python
-    # then never raises KeyboardInterrupt: give the run Ctrl-C's default back
-    proc = subprocess.Popen([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # then never raises KeyboardInterrupt: the run installs Ctrl-C's handler itself
+    with_ctrl_c = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                   "runpy.run_module('uavjax', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", with_ctrl_c, *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz"))) < 2 and time.time() < deadline:
         time.sleep(0.1)
