@@ -468,8 +468,9 @@ def print_summary(s: dict, console) -> None:
     t.add_row("reports rejected by the gate per track", f"{s['rejected_reports_per_track']:.2f}")
     replay = s.get("replay")
     if replay:
-        why = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in replay.items()
-                        if k in ("too_short", "gaps", "outside_band", "not_through_airspace") and v)
+        from ..sim.replay import left_out
+
+        why = left_out(replay)
         t.add_row(f"recorded tracks usable ({replay['placement']})",
                   f"{replay['usable']} of {replay['tracks']}" + (f" ({why})" if why else ""))
         t.add_row("  stale reports dropped", f"{replay['stale_reports']:,}")

@@ -105,6 +105,14 @@ def busiest_centre(recording: Recording, airspace, band) -> tuple[float, float]:
     return float(lat), float(lon)
 
 
+UNUSABLE = ("too_short", "gaps", "outside_band", "not_through_airspace")
+
+
+def left_out(report: dict, zeros: bool = False) -> str:
+    """Why tracks were not usable, from a `ReplayTraffic.report`: "1 too short, 2 gaps"."""
+    return ", ".join(f"{report[k]} {k.replace('_', ' ')}" for k in UNUSABLE if k in report and (zeros or report[k]))
+
+
 def _window_sums(flags: np.ndarray, n: int) -> np.ndarray:
     """Per window start s = 0 .. G-n: the number of flagged steps in [s, s+n)."""
     c = np.concatenate([[0], np.cumsum(flags)])
@@ -116,8 +124,6 @@ def prepare(path: str, reference: tuple, dt: float, horizon: int, placement: str
             airspace: tuple) -> ReplayTraffic:
     """Read `path` and place it (module docstring); raises ValueError naming the field when
     no track can be used, RecordingError when the file cannot be read."""
-    if placement not in PLACEMENTS:
-        raise ValueError(f"scenario.placement: must be one of {PLACEMENTS}, got {placement!r}")
     recording = read_recording(path, tuple(reference) if reference else None)
     found = placement == "in_place" and not reference
     if found:
@@ -159,10 +165,9 @@ def prepare(path: str, reference: tuple, dt: float, horizon: int, placement: str
             flags.append(member)
     span = f"{n_grid * dt:g} s"
     if not kept:
-        reasons = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in counts.items()
-                            if k not in ("tracks", "usable", "stale_reports"))
         raise ValueError(f"scenario.recording: no track of {path} is usable for placement {placement} over a "
-                         f"horizon of {horizon * dt:g} s (of {counts['tracks']} tracks over {span}: {reasons}; "
+                         f"horizon of {horizon * dt:g} s (of {counts['tracks']} tracks over {span}: "
+                         f"{left_out(counts, zeros=True)}; "
                          f"altitude band {tuple(band)} m)")
     members = np.stack(flags, -1)  # (G-n+1, N)
     stride = max(1, math.ceil(members.size / MAX_MEMBERS))
