@@ -122,3 +122,30 @@ def test_bad_replan_settings_name_the_field():
         PlannerConfig(name="oracle")
     with pytest.raises(ValueError, match="planner.replan_learning_rate: must be > 0"):
         PlannerConfig(replan_learning_rate=0.0)
+
+
+def test_avoidable_flies_the_oracle_on_the_same_encounters():
+    """`planner.avoidable`: the chunk's oracle NMACs are those of the oracle run on its own
+    (same scenarios, reports and streams), and an NMAC is avoidable where the oracle had none."""
+    from uavjax.app.eval_job import scenario_rows, summarise
+    from uavjax.sim.setup import oracle_of
+
+    cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(2, 2),
+                         n_boxes=(0, 0), n_popups=(0, 0), miss_distance=50.0)
+    straight = PlannerConfig(name="straight", avoidable=True, replan_iterations=10)
+    setup = Setup(scenario=cfg, planner=straight)
+    metrics, sizes, summary, _ = jax.device_get(eval_chunk(setup, KEY, 0, 6))
+    oracle = Setup(scenario=cfg, planner=oracle_of(straight, cfg.dt))
+    assert oracle.planner.name == "oracle" and oracle.planner.replan == 5.0 and not oracle.planner.avoidable
+    alone = jax.device_get(eval_chunk(oracle, KEY, 0, 6))[0]
+    np.testing.assert_array_equal(summary["oracle_nmac"], alone.nmac)
+    assert np.sum(metrics.nmac > 0) > np.sum(alone.nmac > 0)  # close encounters: the oracle avoids some
+    r = {**{f"m_{k}": v for k, v in vars(metrics).items()}, **{f"n_{k}": v for k, v in sizes.items()},
+         **{f"p_{k}": v for k, v in summary.items()}}
+    rows = scenario_rows(r)
+    assert [row["nmac_avoidable"] for row in rows] == [int(a > 0 and b == 0) for a, b in zip(metrics.nmac, alone.nmac)]
+    s = summarise(r, setup, 6, 0)
+    assert s["scenarios_with_avoidable_nmac"] == sum(row["nmac_avoidable"] for row in rows)
+    assert s["scenarios_with_oracle_nmac"] == int(np.sum(alone.nmac > 0))
+    with pytest.raises(ValueError, match="planner.avoidable: the oracle is what avoidable is measured against"):
+        PlannerConfig(name="oracle", replan=5.0, avoidable=True)

@@ -156,6 +156,45 @@ def test_tracking_rmse_is_the_lookahead_error_of_established_tracks():
     assert float(m.track_rmse[1]) > float(m.track_rmse[0]) > 1.0  # a CV model lags a turn
 
 
+
+def test_tracking_rmse_along_the_turn_is_the_turning_prediction_by_a_plain_loop():
+    """With a turn window the metric predicts along the arc the filtered heading shows over
+    the window (rotate the velocity step by step, trapezoid positions, linear vertical)."""
+    uav = line([-1000, 0, 100], [20, 0, 0])
+    t = np.arange(T + 1)
+    turning = np.stack([3000 * np.sin(t / 60), 3000 * np.cos(t / 60), 500.0 + 2.0 * t], -1)
+    turning = np.concatenate([turning, np.gradient(turning, axis=0)], -1)
+    received = np.ones((T + 1, 2), bool)
+    received[:20, 0] = False
+    scenario, flight = encounter([uav], [turning])
+    plain, tracks = metrics(scenario, flight, received)
+    reports = Reports(pos=scenario.intruder[..., :3], vel=scenario.intruder[..., 3:], received=jnp.asarray(received))
+    window = 10
+    m = evaluate(CFG, SAFETY, scenario, flight, tracks, MODEL, reports, TRACKER.established_after, None, window)
+    pos, vel = np.asarray(tracks.position[:, 0]), np.asarray(tracks.velocity[:, 0])
+    sigma_v = np.sqrt(np.asarray(tracks.cov[:, 0, 0, 1, 1]))
+    for i, look in enumerate(SAFETY.lookahead):
+        n = int(look)
+        errors = []
+        for s in range(T + 1 - n):
+            if np.sum(received[: s + 1, 0]) < TRACKER.established_after:
+                continue
+            rate = 0.0
+            if s >= window and sigma_v[s - window] < 0.1 * np.linalg.norm(vel[s - window, :2]):
+                a, b = vel[s - window, :2], vel[s, :2]
+                rate = np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b) / window
+            p, v = pos[s].copy(), vel[s, :2].copy()
+            for k in range(1, n + 1):
+                c, sn = np.cos(rate * k), np.sin(rate * k)
+                turned = np.array([c * vel[s, 0] - sn * vel[s, 1], sn * vel[s, 0] + c * vel[s, 1]])
+                p[:2] += 0.5 * (v + turned)
+                v = turned
+            p[2] = pos[s, 2] + n * vel[s, 2]
+            errors.append(np.linalg.norm(p - turning[s + n, :3]))
+        assert float(m.track_rmse[i]) == pytest.approx(np.sqrt(np.mean(np.square(errors))), rel=1e-9)
+        assert float(m.track_rmse[i]) < float(plain.track_rmse[i])  # the arc beats the straight line
+
+
 def test_extrapolation_baseline_and_scoring_only_where_reports_came():
     """The last report extrapolated with its own velocity, by a plain loop; with truth_at
     only the instants that had a report are scored (as for the recording's own reports)."""

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uavjax.sim.tracking import (
+    Track,
     TrackerConfig,
     axis_models,
     chi2_quantile,
@@ -17,6 +18,8 @@ from uavjax.sim.tracking import (
     prior_cov,
     track,
     track_batch,
+    turn_path,
+    turn_rates,
 )
 
 POS_SIGMA = np.array([12.0, 12.0, 23.0])
@@ -219,3 +222,96 @@ def test_gate_rejects_outliers_and_restarts_after_a_jump_like_filterpy(model_nam
     ungated = track(TrackerConfig(model=model_name, use_velocity=use_velocity, gate=0.0), model,
                     jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(received))
     assert not np.any(ungated.rejected)
+
+
+# ---------------------------------------------------------------- turn-aware prediction
+
+
+def _turning_intruder(turn_deg=3.0, horizon=120, dim=3):
+    """A scenario family and one TRUE intruder turning at `turn_deg` °/s (clockwise, as the
+    family draws it), climbing 2 m/s, 60 m/s."""
+    from uavjax.sim.scenario import ScenarioConfig, intruder_track
+
+    cfg = ScenarioConfig(horizon=horizon, dim=dim)
+    state = jnp.asarray([100.0, -200.0, 80.0][:dim])
+    truth = intruder_track(cfg, 0, state, 60.0, 0.7, np.radians(turn_deg), 0.0, 2.0)
+    return cfg, truth
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 3.0, -6.0])
+def test_turn_path_from_the_true_state_is_the_familys_own_path(turn_deg):
+    cfg, truth = _turning_intruder(turn_deg)
+    d = cfg.dim
+    # the family's heading runs clockwise from north; turn rates here are counter-clockwise
+    path = turn_path(truth[0, :d], truth[0, d:], -np.radians(turn_deg), cfg.horizon, cfg.dt)
+    np.testing.assert_allclose(path, truth[:, :d], atol=1e-8)
+    batched = turn_path(jnp.stack([truth[0, :d]] * 2), jnp.stack([truth[0, d:]] * 2),
+                        jnp.full(2, -np.radians(turn_deg)), 30, cfg.dt)  # (31, 2, d)
+    np.testing.assert_allclose(batched[:, 1], truth[:31, :d], atol=1e-8)
+
+
+def test_turn_rates_of_a_noiseless_track_are_the_true_rate_once_the_heading_was_known():
+    cfg, truth = _turning_intruder(3.0, horizon=60)
+    d, window, T = cfg.dim, 10, 61
+    known_from = 5  # before step 5 the velocity σ is the prior's: the track had not started
+    sigma_v = jnp.where(jnp.arange(T) < known_from, 150.0, 0.5)
+    cov = jnp.zeros((T, d, 2, 2)).at[:, :, 1, 1].set(sigma_v[:, None] ** 2)
+    track_ = Track(truth[:, :d], truth[:, d:], cov=cov)
+    rates = np.asarray(turn_rates(track_, window, cfg.dt))
+    np.testing.assert_allclose(rates[known_from + window:], -np.radians(3.0), rtol=1e-9)
+    np.testing.assert_array_equal(rates[: known_from + window], 0.0)
+    with pytest.raises(ValueError, match="covariance"):
+        turn_rates(Track(truth[:, :d], truth[:, d:]), window, cfg.dt)
+
+
+def test_turn_window_halves_the_30s_prediction_error_of_a_turning_intruder():
+    """The Kalman track of noisy ADS-B reports of a 3 °/s turn, 30 s ahead: along the turn
+    the filter's heading shows, against the constant-velocity prediction."""
+    from uavjax.sim.adsb import AdsbConfig, sample_reports
+
+    cfg, truth = _turning_intruder(3.0)
+    adsb = AdsbConfig()
+    errors = {0: [], 10: []}
+    for seed in range(4):
+        rep = sample_reports(jax.random.key(seed), adsb, cfg.dt, truth)
+        model = axis_models(TrackerConfig(), cfg.dt, adsb.pos_sigma(3), adsb.vel_sigma(3))
+        est = track(TrackerConfig(), model, rep.pos[:, None], rep.vel[:, None], rep.received[:, None])
+        for window in errors:
+            ahead = lookahead_position(model, est, 30, window)[30:-30, 0]
+            errors[window].append(np.sqrt(np.mean(np.sum((ahead - truth[60:, :3]) ** 2, -1))))
+    # the constant-velocity prediction misses a quarter turn at 30 s by hundreds of metres
+    assert np.mean(errors[0]) > 400.0
+    assert np.mean(errors[10]) < 0.5 * np.mean(errors[0])
+
+
+def test_intruder_boxes_follow_the_turn_and_hold_the_turning_intruder():
+    from uavjax.plan.convert import intruder_boxes
+    from uavjax.sim.adsb import AdsbConfig, sample_reports
+
+    cfg, truth = _turning_intruder(3.0)
+    adsb = AdsbConfig()
+    rep = sample_reports(jax.random.key(0), adsb, cfg.dt, truth)
+    model = axis_models(TrackerConfig(), cfg.dt, adsb.pos_sigma(3), adsb.vel_sigma(3))
+    est = track(TrackerConfig(), model, rep.pos[:, None], rep.vel[:, None], rep.received[:, None])
+    now, ahead, half = 40, 30, 76.2
+    inside = {}
+    for window in (0, 10):
+        centre, size = intruder_boxes(model, est, now, ahead, half, turn_steps=window)
+        if window:
+            omega = turn_rates(est, window, cfg.dt)[now]
+            np.testing.assert_allclose(centre[0], turn_path(est.position[now], est.velocity[now], omega, ahead,
+                                                            cfg.dt)[:, 0], rtol=1e-12)
+        inside[window] = bool(np.all(np.abs(truth[now + ahead, :3] - centre[0, -1]) <= size[0, -1]))
+    assert inside == {0: False, 10: True}
+
+
+def test_a_negative_turn_window_is_one_clear_error():
+    with pytest.raises(ValueError, match="tracking.turn_window"):
+        TrackerConfig(turn_window=-1.0)
+
+
+def test_a_track_shorter_than_the_turn_window_predicts_straight():
+    cfg, truth = _turning_intruder(3.0, horizon=6)
+    d = cfg.dim
+    track_ = Track(truth[:, :d], truth[:, d:], cov=jnp.full((7, d, 2, 2), 0.01))
+    np.testing.assert_array_equal(turn_rates(track_, 10, cfg.dt), 0.0)

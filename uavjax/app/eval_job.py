@@ -363,6 +363,9 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         per["relax_cost"] = r["p_cost"]
         per["relax_violation"] = r["p_violation"]
         per["replans"] = r["p_replans"]
+    if "p_oracle_nmac" in r:
+        per["oracle_nmac"] = r["p_oracle_nmac"]
+        per["nmac_avoidable"] = ((r["m_nmac"] > 0) & (r["p_oracle_nmac"] == 0)).astype(int)
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
     if sample_columns:
@@ -439,6 +442,9 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
             "relax_violation": _stat(r["p_violation"].astype(float)),
             "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6)),
             "replans": _stat(r["p_replans"].astype(float))} if "p_cost" in r else {}),
+        **({"scenarios_with_oracle_nmac": int((r["p_oracle_nmac"] > 0).sum()),
+            "scenarios_with_avoidable_nmac": int(((r["m_nmac"] > 0) & (r["p_oracle_nmac"] == 0)).sum())}
+           if "p_oracle_nmac" in r else {}),
     }
 
 
@@ -452,6 +458,9 @@ def print_summary(s: dict, console) -> None:
     n = s["n_scenarios"]
     t.add_row("UAVs / intruders", f"{s['uavs']} / {s['intruders']}")
     t.add_row("NMAC events", f"{s['nmac_events']} in {pct(s['scenarios_with_nmac'], n)} scenarios")
+    if "scenarios_with_avoidable_nmac" in s:
+        t.add_row("  avoidable: the oracle avoided them", pct(s["scenarios_with_avoidable_nmac"], s["scenarios_with_nmac"]))
+        t.add_row("  the oracle's own NMAC scenarios", pct(s["scenarios_with_oracle_nmac"], n))
     t.add_row("loss of well clear events",
               f"{s['well_clear_loss_events']} in {pct(s['scenarios_with_well_clear_loss'], n)} scenarios")
     sep = s["min_horizontal_separation_m"]

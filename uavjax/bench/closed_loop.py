@@ -6,10 +6,12 @@ the batched pipeline exactly as `uavjax eval` runs it (chunks of `--chunk`): `st
 every `--replan` s from the current tracks) and `oracle` (the same closed loop with the
 true intruder paths). Per planner: scenarios with an NMAC, UAV-box incursions (static
 boxes and revealed pop-ups, of the UAV-box pairs), UAVs arrived, scenarios per second.
-Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures.
+Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures; avoidable:
+the scenarios with a closed-loop NMAC that the oracle avoided.
 
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
         [--intruder-box 75] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
+        [--turn-window 10]
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ def main(argv=None):
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
     parser.add_argument("--replan-iterations", type=int, default=None)
     parser.add_argument("--replan-restarts", type=int, default=None)
+    parser.add_argument("--turn-window", type=float, default=None, help="s: the tracker's turn window (default: its own)")
     args = parser.parse_args(argv)
 
     import jax
@@ -36,6 +39,7 @@ def main(argv=None):
     from uavjax.plan.pipeline import eval_chunk
     from uavjax.sim.safety import SafetyConfig
     from uavjax.sim.setup import PlannerConfig, Setup
+    from uavjax.sim.tracking import TrackerConfig
 
     tuning = {k: v for k, v in (("lookahead", args.lookahead), ("replan_iterations", args.replan_iterations),
                                 ("replan_restarts", args.replan_restarts)) if v is not None}
@@ -46,13 +50,14 @@ def main(argv=None):
         "closed": PlannerConfig(name="relax", replan=args.replan, **tuning),
         "oracle": PlannerConfig(name="oracle", replan=args.replan, **tuning),
     }
+    tracking = TrackerConfig() if args.turn_window is None else TrackerConfig(turn_window=args.turn_window)
     key, chunk = jax.random.key(0), min(args.chunk, args.n)
     print(f"backend={jax.default_backend()} n={args.n} chunk={chunk} intruder_box={safety.intruder_box} "
-          f"tuning={tuning} replan={args.replan}")
-    rates = {}
+          f"tuning={tuning} replan={args.replan} turn_window={tracking.turn_window}")
+    rates, nmac = {}, {}
     with Progress() as progress:
         for name, planner in planners.items():
-            setup = Setup(planner=planner, safety=safety)
+            setup = Setup(planner=planner, safety=safety, tracking=tracking)
             compiled = eval_chunk.lower(setup, key, 0, chunk, 0).compile()
             task = progress.add_task(name, total=args.n)
             parts = []
@@ -62,6 +67,7 @@ def main(argv=None):
                 progress.advance(task, chunk)
             run_s = time.perf_counter() - t0
             metrics, sizes, plans = (jax.tree_util.tree_map(lambda *a: np.concatenate(a), *p) for p in zip(*parts))
+            nmac[name] = metrics.nmac > 0
             inside = np.concatenate([metrics.box_distance, metrics.popup_distance], -1)
             pairs = np.isfinite(inside)
             rates[name] = {
@@ -76,11 +82,12 @@ def main(argv=None):
                                    f"of UAV-box pairs, arrived {r['arrived']:.2%}, {r['per_s']:.1f} scenarios/s, "
                                    f"{r['replans_per_s']:.0f} re-plans/s")
     closed = rates["closed"]
+    avoidable = float(np.mean(nmac["closed"] & ~nmac["oracle"]))  # the oracle avoided them
     ratio = rates["straight"]["nmac"] / closed["nmac"] if closed["nmac"] > 0 else float("inf")
     print(f"ratio={ratio:.2f} nmac_closed={closed['nmac']:.4f} nmac_open={rates['open']['nmac']:.4f} "
           f"nmac_straight={rates['straight']['nmac']:.4f} nmac_oracle={rates['oracle']['nmac']:.4f} "
           f"box_incursions={closed['box_incursions']:.4f} arrived={closed['arrived']:.4f} per_s={closed['per_s']:.1f} "
-          f"replans_per_s={closed['replans_per_s']:.0f}")
+          f"replans_per_s={closed['replans_per_s']:.0f} avoidable={avoidable:.4f}")
 
 
 if __name__ == "__main__":

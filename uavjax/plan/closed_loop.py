@@ -89,7 +89,8 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
         if oracle:
             boxes, known = true_boxes(setup, scenario, now, cfg.horizon), scenario.intruder_active
         else:
-            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.safety.intruder_box, every=step)
+            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.safety.intruder_box, every=step,
+                                   turn_steps=setup.tracking.turn_steps(cfg.dt))
             known = seen[now]
         inst = from_scenario(setup, scenario, boxes, known)
         revealed = scenario.popup_active & (scenario.popup_reveal <= now)

@@ -16,12 +16,14 @@ from ..sim.dynamics import Trajectory
 from ..sim.safety import SafetyConfig
 from ..sim.scenario import Scenario, ScenarioConfig
 from ..sim.setup import Setup, plan_horizon
-from ..sim.tracking import AxisModel, Track, position_sigma, predict
+from ..sim.tracking import AxisModel, Track, position_sigma, predict, turn_path, turn_rates
 
 
-def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1):
+def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1,
+                   turn_steps: int = 0):
     """Predicted intruder boxes from the estimate at `step` (thesis 3.34), on a plan grid
-    of `every` steps.
+    of `every` steps; with `turn_steps` > 0 the centres follow the turn the track shows
+    over that many steps (`tracking.turn_path`; the σ stays the model's).
 
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
@@ -34,6 +36,9 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
     centre, half = means[..., 0], half_size + 2.0 * position_sigma(covs)
+    if turn_steps:
+        omega = turn_rates(track_, turn_steps, model.dt)[step]
+        centre = jnp.moveaxis(turn_path(track_.position[step], track_.velocity[step], omega, n_steps, model.dt), 0, 1)
     return swept(centre, half, every)
 
 

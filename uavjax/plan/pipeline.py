@@ -3,6 +3,7 @@ sample -> ADS-B reports -> Kalman tracks -> plan -> roll out -> metrics."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
@@ -13,7 +14,7 @@ from ..sim.adsb import Reports, recorded_reports, sample_reports
 from ..sim.dynamics import Trajectory
 from ..sim.safety import Metrics, evaluate
 from ..sim.scenario import Scenario, sample_one
-from ..sim.setup import Setup
+from ..sim.setup import Setup, oracle_of
 from ..sim.tracking import Track, track
 from . import closed_loop, relax
 from .baseline import straight
@@ -66,7 +67,7 @@ def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     flight, planned = PLANNERS[setup.planner.name](setup, scenario, tracks, fused, k_plan)
     truth_at = reports.received if setup.adsb.source == "recorded" else None  # the reports that came
     metrics = evaluate(cfg, setup.safety, scenario, flight, tracks, model, reports,
-                       setup.tracking.established_after, truth_at)
+                       setup.tracking.established_after, truth_at, setup.tracking.turn_steps(cfg.dt))
     return Outcome(scenario, reports, tracks, flight, metrics, planned)
 
 
@@ -100,7 +101,14 @@ def plan_summary(planned: relax.Planned | None) -> dict:
 def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
     """Metrics, sizes and plan summaries of scenarios start .. start+n-1, and the
     scenarios, flights and plans of the first `n_keep` of them (for plots and
-    certificates); nothing else leaves the device."""
-    out = jax.vmap(lambda i: run_one(setup, key, i))(start + jnp.arange(n))
+    certificates); nothing else leaves the device. With `planner.avoidable` the summaries
+    also hold `oracle_nmac`: the NMACs of `oracle_of` the planner on the same scenarios
+    (the same reports and streams: only the planner differs)."""
+    indices = start + jnp.arange(n)
+    out = jax.vmap(lambda i: run_one(setup, key, i))(indices)
     keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight, out.planned))
-    return out.metrics, sizes(out.scenario), plan_summary(out.planned), keep
+    summary = plan_summary(out.planned)
+    if setup.planner.avoidable:
+        oracle = dataclasses.replace(setup, planner=oracle_of(setup.planner, setup.scenario.dt))
+        summary["oracle_nmac"] = jax.vmap(lambda i: run_one(oracle, key, i).metrics.nmac)(indices)
+    return out.metrics, sizes(out.scenario), summary, keep

@@ -637,7 +637,8 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     grid, and fly the plan's forces, each held for `step` scenario steps (zero-order hold,
     so the flight passes exactly through the plan's states)."""
     cfg, step = setup.scenario, setup.planner.step
-    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.safety.intruder_box, every=step)
+    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.safety.intruder_box, every=step,
+                           turn_steps=setup.tracking.turn_steps(cfg.dt))
     known = received[0]
     inst = from_scenario(setup, scenario, boxes, known)
     result = relax(scenario_config(setup), inst, key)

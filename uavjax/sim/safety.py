@@ -148,7 +148,7 @@ def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p
 
 
 def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports: Reports, truth_at,
-                     dim: int, dt: float, lookahead: float, established_after: int):
+                     dim: int, dt: float, lookahead: float, established_after: int, turn_steps: int):
     """() m each: the RMSE of the position the tracker predicts `lookahead` s ahead, and of
     the last report extrapolated with its own velocity to the same instant, from every
     step of an established track of an active intruder to a step `truth_at` (T+1, I)
@@ -161,7 +161,7 @@ def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports
     established = jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after
     ok = (established & scenario.intruder_active[None])[: n - steps] & truth_at[steps:]
     truth = scenario.intruder[steps:, :, :dim]
-    kalman = lookahead_position(model, track, steps)[: n - steps]
+    kalman = lookahead_position(model, track, steps, turn_steps)[: n - steps]
     step = jnp.arange(n)[:, None]
     last = jax.lax.cummax(jnp.where(reports.received, step, 0), axis=0)  # the latest report's step
     take = lambda a: jnp.take_along_axis(a, last[..., None], axis=0)
@@ -185,12 +185,14 @@ def evaluate(
     reports: Reports,
     established_after: int = 3,
     truth_at: jax.Array | None = None,
+    turn_steps: int = 0,
 ) -> Metrics:
     """Metrics of ONE scenario. `track` (T+1, I, ...) is the tracker's output for it from
     `reports` (all that came; the tracker fused those its gate did not reject); a track
     counts for the tracking error once `established_after` reports were fused, scored against the
     truth at the steps `truth_at` (T+1, I) marks (default: every step; for the
-    recording's own reports, the steps where a report came)."""
+    recording's own reports, the steps where a report came), predicted along the turn of
+    the last `turn_steps` steps where that is > 0 (`tracking.lookahead_position`)."""
     dim, dt, inf = cfg.dim, cfg.dt, jnp.inf
     p_u = jnp.swapaxes(flight.states[..., :dim], 0, 1)  # (T+1, C, d): the flight turned time-major
     v_u = jnp.swapaxes(flight.states[..., dim:], 0, 1)
@@ -209,7 +211,7 @@ def evaluate(
     length = jnp.sum(safe_norm(jnp.diff(p_u, axis=0)), 0)
     fuel = jnp.sum(jnp.abs(flight.controls), axis=(-1, -2)) * dt
     truth_at = jnp.ones(reports.received.shape, bool) if truth_at is None else truth_at
-    errors = [_tracking_errors(model, track, scenario, reports, truth_at, dim, dt, x, established_after)
+    errors = [_tracking_errors(model, track, scenario, reports, truth_at, dim, dt, x, established_after, turn_steps)
               for x in safety.lookahead]
 
     return Metrics(

@@ -3,6 +3,7 @@ jit cache. Every wing may import it; it imports only the world's own configs."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from .adsb import AdsbConfig
@@ -28,6 +29,8 @@ class PlannerConfig:
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
     and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses.
+    avoidable: also fly `oracle_of` this planner on every scenario, so that each NMAC is
+    known avoidable (the oracle avoided it) or not (straight and relax).
     """
 
     name: str = "straight"
@@ -42,6 +45,7 @@ class PlannerConfig:
     replan_iterations: int = 50
     replan_learning_rate: float = 20.0
     replan_restarts: int = 3
+    avoidable: bool = False
 
     def __post_init__(self):
         def bad(name, reason):
@@ -67,6 +71,14 @@ class PlannerConfig:
                 bad(name, "must be > 0")
         if not self.margin >= 0:
             bad("margin", "must be >= 0")
+        if self.avoidable and self.name == "oracle":
+            bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
+
+
+def oracle_of(planner: PlannerConfig, dt: float) -> PlannerConfig:
+    """The oracle that says whether `planner`'s NMACs were avoidable: the same settings, the
+    true intruder paths, re-planning every `replan` s (every plan step for an open loop)."""
+    return dataclasses.replace(planner, name="oracle", replan=planner.replan or planner.step * dt, avoidable=False)
 
 
 def replan_steps(setup: "Setup") -> int:

@@ -13,7 +13,9 @@ gate rejects (`TrackerConfig.gate`: a χ² test of the position's normalised inn
 after `gate_reset` rejections in a row, a further report outside the gate restarts the
 track from itself). Covariances are symmetric by construction and updated in a
 cancellation-free form, so they stay positive definite.
-Everything is time-major, (T, ..., d), like `Scenario.intruder`.
+Predictions follow the turn the filtered heading shows over the last
+`TrackerConfig.turn_window` s (`turn_rates`, `turn_path`; docs/models.md, "Turn-aware
+prediction"). Everything is time-major, (T, ..., d), like `Scenario.intruder`.
 """
 
 from __future__ import annotations
@@ -42,7 +44,10 @@ class TrackerConfig:
     reported velocity is not gated: a turn moves it beyond a CV model's expectation long
     before the position; 0: every report is fused); gate_reset: rejections in a row after
     which a further report outside the gate restarts the track from itself (the track
-    jumped for good: a single outlier is rejected, a second in a row is the new position).
+    jumped for good: a single outlier is rejected, a second in a row is the new position);
+    turn_window s: predict along a coordinated turn at the turn rate the filtered heading
+    shows over the last `turn_window` s (`turn_rates`, `turn_path`; the CA model's
+    acceleration is then not extrapolated); 0: predict with the model's own transition.
     """
 
     model: str = "cv"
@@ -55,12 +60,15 @@ class TrackerConfig:
     established_after: int = 3
     gate: float = 0.9999
     gate_reset: int = 1
+    turn_window: float = 10.0
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise ValueError(f"tracking.model: must be one of {MODELS}, got {self.model!r}")
         if not 0 <= self.gate < 1:
             raise ValueError(f"tracking.gate: must be a probability in [0, 1) (0: no gate), got {self.gate!r}")
+        if not self.turn_window >= 0:
+            raise ValueError(f"tracking.turn_window: must be >= 0 s (0: no turn), got {self.turn_window!r}")
         if self.gate_reset < 1:
             raise ValueError(f"tracking.gate_reset: must be >= 1, got {self.gate_reset!r}")
         for name in ("accel_psd_h", "accel_psd_v", "init_pos_sigma", "init_vel_sigma", "init_acc_sigma"):
@@ -71,6 +79,10 @@ class TrackerConfig:
     def order(self) -> int:
         """States per axis k: 2 (p, v) or 3 (p, v, a)."""
         return 2 if self.model == "cv" else 3
+
+    def turn_steps(self, dt: float) -> int:
+        """The turn window in filter steps of dt s (0: the model's own prediction)."""
+        return max(int(round(self.turn_window / dt)), 1) if self.turn_window > 0 else 0
 
     def gate_threshold(self, dim: int) -> float:
         """The χ² quantile of `gate` with one degree of freedom per axis (inf: no gate)."""
@@ -397,11 +409,52 @@ def position_sigma(cov) -> jax.Array:
     return jnp.sqrt(cov[..., 0, 0])
 
 
-def lookahead_position(model: AxisModel, track_: Track, steps: int) -> jax.Array:
+def lookahead_position(model: AxisModel, track_: Track, steps: int, turn_steps: int = 0) -> jax.Array:
     """Position predicted `steps` ahead from every filtered estimate, p + v τ (+ a τ²/2)
-    with τ = steps · dt (row 0 of F^steps): (T, ..., d) m."""
+    with τ = steps · dt (row 0 of F^steps), or with `turn_steps` > 0 along the turn of
+    `turn_path` at the rate of `turn_rates`: (T, ..., d) m."""
+    if turn_steps:
+        omega = turn_rates(track_, turn_steps, model.dt)
+        return turn_path(track_.position, track_.velocity, omega, steps, model.dt)[-1]
     tau = steps * model.dt
     ahead = track_.position + tau * track_.velocity
     if track_.acceleration is not None:
         ahead = ahead + 0.5 * tau**2 * track_.acceleration
     return ahead
+
+
+def turn_rates(track_: Track, window: int, dt: float) -> jax.Array:
+    """(T, ...) rad/s, counter-clockwise seen from above: the turn rate of every estimate,
+    the angle from the filtered horizontal velocity `window` steps before to now over
+    window · dt. Where the heading then was not yet known (its velocity σ above a tenth
+    of the speed: the track had not started), or the track is younger than the window,
+    the rate is 0 (straight)."""
+    if track_.cov is None:
+        raise ValueError("turn_rates: the track needs its covariance history (keep_cov=True)")
+    v = track_.velocity[..., :2]
+    T = v.shape[0]
+    lag = min(window, T)  # the first `lag` steps have no heading `window` steps before
+    before = jnp.concatenate([jnp.repeat(v[:1], lag, 0), v[: T - lag]])
+    sigma = jnp.sqrt(track_.cov[..., 0, 1, 1])  # x and y share one covariance
+    sigma_before = jnp.concatenate([jnp.full((lag, *sigma.shape[1:]), jnp.inf, sigma.dtype), sigma[: T - lag]])
+    speed_before = jnp.sqrt(jnp.sum(before**2, -1))
+    known = sigma_before < 0.1 * speed_before
+    cross = before[..., 0] * v[..., 1] - before[..., 1] * v[..., 0]
+    dot = jnp.sum(before * v, -1)
+    angle = jnp.arctan2(cross, jnp.where(known, dot, 1.0))
+    return jnp.where(known, angle, 0.0) / (window * dt)
+
+
+def turn_path(position, velocity, omega, n_steps: int, dt: float) -> jax.Array:
+    """Positions (n_steps + 1, ..., d) m predicted from (..., d) position and velocity along
+    a coordinated turn of rate omega (...,) rad/s at constant speed, index 0 the position
+    itself; the vertical is linear. The velocity turns by omega τ and the positions
+    integrate it with the trapezoid rule on the step grid, as the encounter family flies
+    its turning intruders (`scenario.intruder_track`), so a true state and rate give its path."""
+    angle = omega * dt * jnp.arange(n_steps + 1).reshape(-1, *([1] * jnp.ndim(omega)))  # (n_steps + 1, ...)
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    vx, vy = velocity[..., 0], velocity[..., 1]
+    vertical = [jnp.broadcast_to(velocity[..., k], angle.shape) for k in range(2, velocity.shape[-1])]
+    vel = jnp.stack([c * vx - s * vy, s * vx + c * vy, *vertical], -1)
+    steps = 0.5 * dt * (vel[1:] + vel[:-1])
+    return position + jnp.concatenate([jnp.zeros_like(vel[:1]), jnp.cumsum(steps, 0)])
