@@ -132,7 +132,8 @@ def test_avoidable_flies_the_oracle_on_the_same_encounters():
 
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(2, 2),
                          n_boxes=(0, 0), n_popups=(0, 0), miss_distance=50.0)
-    straight = PlannerConfig(name="straight", avoidable=True, replan_iterations=10)
+    straight = PlannerConfig(name="straight", avoidable=True, iterations=30, restarts=1, arrival_offsets=(0,),
+                             replan_iterations=10, replan_restarts=2)
     setup = Setup(scenario=cfg, planner=straight)
     metrics, sizes, summary, _ = jax.device_get(eval_chunk(setup, KEY, 0, 6))
     oracle = Setup(scenario=cfg, planner=oracle_of(straight, cfg.dt))

@@ -18,6 +18,7 @@ from uavjax.sim.tracking import (
     prior_cov,
     track,
     track_batch,
+    turn_ahead,
     turn_path,
     turn_rates,
 )
@@ -248,6 +249,9 @@ def test_turn_path_from_the_true_state_is_the_familys_own_path(turn_deg):
     batched = turn_path(jnp.stack([truth[0, :d]] * 2), jnp.stack([truth[0, d:]] * 2),
                         jnp.full(2, -np.radians(turn_deg)), 30, cfg.dt)  # (31, 2, d)
     np.testing.assert_allclose(batched[:, 1], truth[:31, :d], atol=1e-8)
+    for n in (0, 1, 7, 30, 120):  # the closed form of one look-ahead
+        np.testing.assert_allclose(turn_ahead(truth[0, :d], truth[0, d:], -np.radians(turn_deg), n, cfg.dt),
+                                   truth[n, :d], atol=1e-8)
 
 
 def test_turn_rates_of_a_noiseless_track_are_the_true_rate_once_the_heading_was_known():

@@ -414,8 +414,7 @@ def lookahead_position(model: AxisModel, track_: Track, steps: int, turn_steps: 
     with τ = steps · dt (row 0 of F^steps), or with `turn_steps` > 0 along the turn of
     `turn_path` at the rate of `turn_rates`: (T, ..., d) m."""
     if turn_steps:
-        omega = turn_rates(track_, turn_steps, model.dt)
-        return turn_path(track_.position, track_.velocity, omega, steps, model.dt)[-1]
+        return turn_ahead(track_.position, track_.velocity, turn_rates(track_, turn_steps, model.dt), steps, model.dt)
     tau = steps * model.dt
     ahead = track_.position + tau * track_.velocity
     if track_.acceleration is not None:
@@ -458,3 +457,19 @@ def turn_path(position, velocity, omega, n_steps: int, dt: float) -> jax.Array:
     vel = jnp.stack([c * vx - s * vy, s * vx + c * vy, *vertical], -1)
     steps = 0.5 * dt * (vel[1:] + vel[:-1])
     return position + jnp.concatenate([jnp.zeros_like(vel[:1]), jnp.cumsum(steps, 0)])
+
+
+def turn_ahead(position, velocity, omega, n_steps: int, dt: float) -> jax.Array:
+    """`turn_path(...)[-1]` in closed form (..., d) m, for one look-ahead of many estimates:
+    the trapezoid sum of the turning velocity is a geometric series of rotations,
+    Σ_{k=0..n} e^{ikθ} - (1 + e^{inθ})/2 with θ = ω dt, and Σ_{k=0..n} e^{ikθ} =
+    e^{inθ/2} sin((n+1)θ/2) / sin(θ/2) (n + 1 for θ -> 0)."""
+    n, half = n_steps, 0.5 * omega * dt
+    small = jnp.abs(half) < 1e-6
+    gain = jnp.where(small, n + 1.0, jnp.sin((n + 1) * half) / jnp.where(small, 1.0, jnp.sin(half)))
+    re = gain * jnp.cos(n * half) - 0.5 * (1.0 + jnp.cos(2 * n * half))
+    im = gain * jnp.sin(n * half) - 0.5 * jnp.sin(2 * n * half)
+    vx, vy = velocity[..., 0], velocity[..., 1]
+    horizontal = [position[..., 0] + dt * (re * vx - im * vy), position[..., 1] + dt * (im * vx + re * vy)]
+    vertical = [position[..., k] + n * dt * velocity[..., k] for k in range(2, position.shape[-1])]
+    return jnp.stack(horizontal + vertical, -1)
