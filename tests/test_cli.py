@@ -135,6 +135,10 @@ def check_report(sweep, summaries):
         assert int(row["scenarios"]) == n and float(row["nmac_rate"]) == pytest.approx(k / n, abs=1e-6)
         assert (float(row["nmac_low"]), float(row["nmac_high"])) == pytest.approx(wilson(k, n), abs=1e-6)
         assert float(row["separation_p50_m"]) == pytest.approx(s["min_horizontal_separation_m"]["median"], rel=1e-4)
+        k = s["box_incursions"] + s["popup_incursions"] - s["late_popup_incursions"]
+        pairs = s["uav_box_pairs"] + s["uav_popup_pairs"]
+        assert pairs > 0 and float(row["box_incursion_rate"]) == pytest.approx(k / pairs, abs=1e-6)
+        assert row["avoidable_nmac_rate"] == ""  # no run flew the oracle
     assert "is gone" in rows[2]["reason"]
     assert (sweep / "report-seed.png").stat().st_size > 10_000
     md = (sweep / "report.md").read_text()

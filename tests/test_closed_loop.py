@@ -41,9 +41,10 @@ def encounters():
     both = jax.tree_util.tree_map(lambda *a: jnp.stack(a), head_on(True), head_on(False))
     out = {}
     # one first plan for all three: the straight line's descent (restarts=1)
-    for name, planner in {"open": PlannerConfig(name="relax", restarts=1, iterations=300),
-                          "closed": PlannerConfig(name="relax", restarts=1, iterations=300, replan=5.0),
-                          "oracle": PlannerConfig(name="oracle", restarts=1, iterations=300, replan=5.0)}.items():
+    one = dict(restarts=1, first_restarts=1, iterations=300)
+    for name, planner in {"open": PlannerConfig(name="relax", **one),
+                          "closed": PlannerConfig(name="relax", replan=5.0, **one),
+                          "oracle": PlannerConfig(name="oracle", replan=5.0, **one)}.items():
         setup = Setup(scenario=HEAD_ON, planner=planner)
         run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
         out[name] = setup, jax.device_get(run(both, jnp.arange(2)))

@@ -231,13 +231,19 @@ def test_without_formations_the_formation_terms_drop_out():
 
 def test_safety_first_ranks_a_plan_inside_a_box_below_one_that_misses_its_arrival():
     p = next(x[1] for x in hand_built() if x[0] == "box")  # LINE with a box on the line at x = 25..35
-    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
     cruising = np.zeros((1, 4, 2))  # through the box (5 m deep at step 3), arrives at T
     braking = cruising.copy()
     braking[0, 0, 0] = -10.0  # never arrives (33 m short) but clear of the box
     # unforce keeps forces at 95 % of f_max: braking leaves 0.5 m/s, x_3 = 10 - 4.75 + 2 * 0.5
-    for safety_first, expected_x in ((False, 30.0), (True, 6.25)):
-        cfg = R.config_for(p, iterations=1, learning_rate=1e-9, arrival_offsets=(0,), safety_first=safety_first)
+    # and an intruder's box 10 m deep about the braking plan at step 3: a static box outranks it
+    center = np.full((5, 2), 500.0)
+    center[3] = (6.25, 0.0)
+    intruded = dataclasses.replace(p, position_max=np.array([600.0, 600.0]),
+                                   moving_boxes=(verify.MovingBox(center, np.full((5, 2), 10.0)),))
+    for problem_, safety_first, expected_x in ((p, False, 30.0), (p, True, 6.25), (intruded, True, 6.25)):
+        cfg = R.config_for(problem_, iterations=1, learning_rate=1e-9, arrival_offsets=(0,), safety_first=safety_first)
         starts = R.unforce(cfg, jnp.asarray(np.stack([cruising, braking])))
+        inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(problem_))
         plan, _ = R.refine(cfg, inst, starts)
         assert float(plan.states[0, 3, 0]) == pytest.approx(expected_x, abs=1e-3)
+    assert float(R.box_depths(cfg, inst, plan.states[:, 1:, :2])[1][0]) == pytest.approx(10.0, abs=1e-3)

@@ -137,6 +137,33 @@ def test_separations_boxes_arrival_path_and_fuel_against_numpy():
     np.testing.assert_allclose(m.fuel, np.abs(controls).sum((1, 2)) * CFG.dt)
 
 
+def test_popup_warning_is_the_distance_at_reveal_less_the_braking_distance():
+    """Two UAVs at 30 m/s head for a pop-up revealed at step 40, one 30 m short of it
+    then (braking from 30 to v_min at f_max/m takes (30² − v_min²) / 2a m: too late), one
+    200 m short of it; a second scenario never reveals it."""
+    lim = CFG.vehicle
+    braking = (30.0**2 - lim.v_min**2) / (2 * lim.f_max / lim.mass)
+    popup = (np.array([1230.0, -50.0, 0.0]), np.array([1400.0, 50.0, 300.0]))
+    late, early = line([0, 0, 100], [30, 0, 0]), line([-170, 0, 100], [30, 0, 0])
+    far = [line([0, 5000, 100], [0, 0, 0])]
+    m, _ = metrics(*encounter([late, early], far, popup=popup, popup_reveal=40))
+    np.testing.assert_allclose(m.popup_warning[:, 0], [30.0 - braking, 200.0 - braking], rtol=1e-9)
+    assert m.popup_warning[0, 0] < 0 < m.popup_warning[1, 0] and m.popup_distance[0, 0] < 0
+    never, _ = metrics(*encounter([late, early], far, popup=popup, popup_reveal=T + 1))
+    assert np.all(np.isinf(never.popup_warning)) and np.all(np.isinf(never.popup_distance))
+    # the eval's summary and rows count the late one apart (both UAVs fly through it)
+    from uavjax.app.eval_job import scenario_rows, summarise
+    from uavjax.plan.pipeline import sizes
+    from uavjax.sim.setup import Setup
+
+    scenario, _ = encounter([late, early], far, popup=popup, popup_reveal=40)
+    r = {**{f"m_{k}": np.asarray(v)[None] for k, v in vars(m).items()},
+         **{f"n_{k}": np.asarray(v)[None] for k, v in sizes(scenario).items()}}
+    s = summarise(r, Setup(), 1, 0)
+    assert (s["popup_incursions"], s["late_popup_incursions"]) == (2, 1)
+    assert scenario_rows(r)[0]["late_popup_incursions"] == 1
+
+
 def test_tracking_rmse_is_the_lookahead_error_of_established_tracks():
     uav = line([-1000, 0, 100], [20, 0, 0])
     t = np.arange(T + 1)

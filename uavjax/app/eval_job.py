@@ -158,7 +158,8 @@ def run(cfg) -> dict:
                             cfg.plot_scenarios, cfg.resume, certification(cfg.verify))
 
 
-CHUNK_FORMAT = 3  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written)
+CHUNK_FORMAT = 4  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written;
+# 4: the metric `popup_warning`)
 
 
 @dataclass(frozen=True)
@@ -334,6 +335,12 @@ def _finite_min(a: np.ndarray, axes) -> np.ndarray:
     return np.min(a, axis=axes, initial=np.inf)
 
 
+def _late_popups(r: dict) -> np.ndarray:
+    """(n, C, P) bool: the UAV-pop-up incursions of pop-ups revealed too late (inside the
+    UAV's braking distance, `Metrics.popup_warning`)."""
+    return (r["m_popup_distance"] < 0) & (r["m_popup_warning"] < 0)
+
+
 def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
     """One flat record per scenario (`sample_columns`: the certified plans' extra
     columns, by scenario index; blank for the others)."""
@@ -347,6 +354,7 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         "min_uav_horizontal_m": _finite_min(r["m_min_horizontal_uav"], (1, 2)),
         "min_box_distance_m": _finite_min(r["m_box_distance"], (1, 2)),
         "min_popup_distance_m": _finite_min(r["m_popup_distance"], (1, 2)),
+        "late_popup_incursions": np.sum(_late_popups(r), axis=(1, 2)),
         "nmac": r["m_nmac"],
         "well_clear_loss": r["m_well_clear_loss"],
         "arrived": np.sum(r["m_reached_goal_step"] >= 0, axis=1),
@@ -427,6 +435,7 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "box_incursions": int((r["m_box_distance"] < 0).sum()),
         "uav_box_pairs": int(box_pairs.sum()),
         "popup_incursions": int((r["m_popup_distance"] < 0).sum()),
+        "late_popup_incursions": int(_late_popups(r).sum()),
         "uav_popup_pairs": int(pop_pairs.sum()),
         "arrived_fraction": float((r["m_reached_goal_step"] >= 0).sum() / max(active_uavs, 1)),
         "arrival_step": _stat(r["m_reached_goal_step"][r["m_reached_goal_step"] >= 0].astype(float)),
@@ -468,6 +477,8 @@ def print_summary(s: dict, console) -> None:
         t.add_row("min horizontal separation p5 / median", f"{sep['p5']:.0f} m / {sep['median']:.0f} m")
     t.add_row("UAV-box incursions", pct(s["box_incursions"], s["uav_box_pairs"]))
     t.add_row("UAV-pop-up incursions", pct(s["popup_incursions"], s["uav_popup_pairs"]))
+    t.add_row("  revealed too late: inside the braking distance",
+              pct(s["late_popup_incursions"], s["popup_incursions"]))
     t.add_row("UAVs arrived", f"{100 * s['arrived_fraction']:.1f} %")
     for h in (10, 30):
         kalman, last = s[f"track_rmse_{h}s_m"], s[f"extrapolation_rmse_{h}s_m"]

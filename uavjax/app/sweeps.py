@@ -136,10 +136,19 @@ def pooled_row(runs: list[Run]) -> dict:
     rows = [row for r in runs for row in r.rows]
     n = sum(x["n_scenarios"] for x in s)
     out = {"runs": len(runs), "scenarios": n}
+    def rate(name, k, trials):
+        low, high = wilson(k, trials)
+        out.update({f"{name}_rate": k / trials if trials else math.nan, f"{name}_low": low, f"{name}_high": high})
+
     for name, key in (("nmac", "scenarios_with_nmac"), ("well_clear_loss", "scenarios_with_well_clear_loss")):
-        k = sum(x[key] for x in s)
-        low, high = wilson(k, n)
-        out.update({f"{name}_rate": k / n if n else math.nan, f"{name}_low": low, f"{name}_high": high})
+        rate(name, sum(x[key] for x in s), n)
+    # of the UAV-box pairs (static boxes and pop-ups), less the pop-ups revealed too late
+    rate("box_incursion", sum(x["box_incursions"] + x["popup_incursions"] - x.get("late_popup_incursions", 0)
+                              for x in s), sum(x["uav_box_pairs"] + x["uav_popup_pairs"] for x in s))
+    out["late_popup_incursions"] = sum(x.get("late_popup_incursions", 0) for x in s)
+    judged = [x for x in s if "scenarios_with_avoidable_nmac" in x]  # planner.avoidable runs
+    rate("avoidable_nmac", sum(x["scenarios_with_avoidable_nmac"] for x in judged),
+         sum(x["n_scenarios"] for x in judged))
     sep = _floats(rows, "min_horizontal_m")
     sep = sep[np.isfinite(sep)]
     for q in (5, 50, 95):
@@ -162,8 +171,9 @@ def pooled_row(runs: list[Run]) -> dict:
     return out
 
 
-METRICS = (("nmac", "scenarios with an NMAC"), ("well_clear_loss", "scenarios with a loss of well clear"),
-           ("certified", "plans certified"))
+METRICS = (("nmac", "scenarios with an NMAC"), ("avoidable_nmac", "scenarios with an NMAC the oracle avoided"),
+           ("well_clear_loss", "scenarios with a loss of well clear"),
+           ("box_incursion", "UAV-box pairs with an incursion"), ("certified", "plans certified"))
 
 
 def report_sweep(dirs: list[Path], out: Path | None = None, plot: bool = True, console=None) -> list[dict]:
@@ -217,19 +227,20 @@ def _table_rows(rows, keys):
     """The cells of HEADER per row (a run that is not done: its state and why)."""
     for row in rows:
         if row["state"] != "done":
-            yield [*(str(row[k]) for k in keys), row["state"], "-", "-", "-", "-", "-", "-", row["reason"]]
+            yield [*(str(row[k]) for k in keys), row["state"], *["-"] * (len(HEADER) - 2), row["reason"]]
             continue
         sep = "-" if math.isnan(row["separation_p5_m"]) else \
             f"{row['separation_p5_m']:.0f} / {row['separation_p50_m']:.0f}"
         gap = "-" if math.isnan(row["median_gap"]) else f"{100 * row['median_gap']:.2f} %"
         cert_s = "-" if math.isnan(row["median_certify_s"]) else f"{row['median_certify_s']:.2f}"
         yield [*(str(row[k]) for k in keys), "done", str(row["scenarios"]), _interval(row, "nmac"),
-               _interval(row, "well_clear_loss"), sep, _interval(row, "certified"), gap,
+               _interval(row, "avoidable_nmac"), _interval(row, "well_clear_loss"), sep,
+               _interval(row, "box_incursion"), _interval(row, "certified"), gap,
                f"{row['eval_ms_per_scenario']:.2f} ms/scenario, SCIP {cert_s} s/plan"]
 
 
-HEADER = ["state", "scenarios", "NMAC (95 % CI)", "loss of well clear (95 % CI)", "separation p5 / median m",
-          "certified (95 % CI)", "median gap", "time"]
+HEADER = ["state", "scenarios", "NMAC (95 % CI)", "avoidable NMAC (95 % CI)", "loss of well clear (95 % CI)",
+          "separation p5 / median m", "box incursions (95 % CI)", "certified (95 % CI)", "median gap", "time"]
 
 
 def _print(rows, keys, console) -> None:
@@ -249,7 +260,8 @@ def _print(rows, keys, console) -> None:
 def _markdown(path: Path, rows, keys, runs, figures) -> None:
     lines = ["# uavjax report", "",
              f"{len(runs)} run(s); swept: {', '.join(f'`{k}`' for k in keys) or 'nothing'}. Rates are the share of "
-             "scenarios (of plans, for certified) with 95 % Wilson score intervals; runs that share every swept "
+             "scenarios (of plans, for certified; of UAV-box pairs, for box incursions, less the pop-ups revealed "
+             "inside the braking distance) with 95 % Wilson score intervals; runs that share every swept "
              "value are pooled.", "",
              "| " + " | ".join([*keys, *HEADER[:-1], "reason / time"]) + " |",
              "|" + "---|" * (len(keys) + len(HEADER))]

@@ -5,9 +5,10 @@ the batched pipeline exactly as `uavjax eval` runs it (chunks of `--chunk`): `st
 (no avoidance), `relax` open loop (one plan at step 0), `relax` closed loop (re-planned
 every `--replan` s from the current tracks) and `oracle` (the same closed loop with the
 true intruder paths). Per planner: scenarios with an NMAC, UAV-box incursions (static
-boxes and revealed pop-ups, of the UAV-box pairs), UAVs arrived, scenarios per second.
-Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures; avoidable:
-the scenarios with a closed-loop NMAC that the oracle avoided.
+boxes and pop-ups once revealed, of the UAV-box pairs; pop-ups revealed inside the UAV's
+braking distance, `Metrics.popup_warning`, count apart as late pop-ups), UAVs arrived,
+scenarios per second. Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and
+the figures; avoidable: the scenarios with a closed-loop NMAC that the oracle avoided.
 
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
         [--intruder-box 75] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
@@ -68,25 +69,29 @@ def main(argv=None):
             run_s = time.perf_counter() - t0
             metrics, sizes, plans = (jax.tree_util.tree_map(lambda *a: np.concatenate(a), *p) for p in zip(*parts))
             nmac[name] = metrics.nmac > 0
-            inside = np.concatenate([metrics.box_distance, metrics.popup_distance], -1)
-            pairs = np.isfinite(inside)
+            late = (metrics.popup_distance < 0) & (metrics.popup_warning < 0)
+            inside = np.concatenate([metrics.box_distance, np.where(late, np.inf, metrics.popup_distance)], -1)
+            n_pairs = max(np.sum(np.isfinite(metrics.box_distance)) + np.sum(np.isfinite(metrics.popup_distance)), 1)
             rates[name] = {
                 "nmac": float(np.mean(metrics.nmac > 0)),
-                "box_incursions": float(np.sum(inside[pairs] < 0) / max(np.sum(pairs), 1)),
+                "box_incursions": float(np.sum(inside < 0) / n_pairs),
+                "late_popups": float(np.sum(late) / n_pairs),
                 "arrived": float(np.sum(metrics.reached_goal_step >= 0) / np.sum(sizes["uavs"])),
                 "per_s": args.n / run_s,
                 "replans_per_s": float(np.sum(plans.get("replans", 0))) / run_s,
             }
             r = rates[name]
-            progress.console.print(f"{name}: NMAC in {r['nmac']:.2%} of scenarios, box incursions {r['box_incursions']:.2%} "
-                                   f"of UAV-box pairs, arrived {r['arrived']:.2%}, {r['per_s']:.1f} scenarios/s, "
+            progress.console.print(f"{name}: NMAC in {r['nmac']:.2%} of scenarios, box incursions "
+                                   f"{r['box_incursions']:.2%} of UAV-box pairs (late pop-ups {r['late_popups']:.2%}), "
+                                   f"arrived {r['arrived']:.2%}, {r['per_s']:.1f} scenarios/s, "
                                    f"{r['replans_per_s']:.0f} re-plans/s")
     closed = rates["closed"]
     avoidable = float(np.mean(nmac["closed"] & ~nmac["oracle"]))  # the oracle avoided them
     ratio = rates["straight"]["nmac"] / closed["nmac"] if closed["nmac"] > 0 else float("inf")
     print(f"ratio={ratio:.2f} nmac_closed={closed['nmac']:.4f} nmac_open={rates['open']['nmac']:.4f} "
           f"nmac_straight={rates['straight']['nmac']:.4f} nmac_oracle={rates['oracle']['nmac']:.4f} "
-          f"box_incursions={closed['box_incursions']:.4f} arrived={closed['arrived']:.4f} per_s={closed['per_s']:.1f} "
+          f"box_incursions={closed['box_incursions']:.4f} late_popups={closed['late_popups']:.4f} "
+          f"arrived={closed['arrived']:.4f} per_s={closed['per_s']:.1f} "
           f"replans_per_s={closed['replans_per_s']:.0f} avoidable={avoidable:.4f}")
 
 

@@ -38,6 +38,8 @@ from ..sim.tracking import TrackerConfig, axis_models, track
 from .baseline import steer
 from .convert import corner_margin, fuel_weight, intruder_boxes, lookahead_steps
 
+STATIC_WEIGHT = 10.0  # safety first: a static box's depth and penalty over an intruder box's
+
 
 @dataclass(frozen=True)
 class RelaxConfig:
@@ -54,7 +56,11 @@ class RelaxConfig:
     moving_steps: the plan steps 1..moving_steps on which moving boxes can count at all (a
     static bound on every instance's `moving_until`, so the steps after it cost nothing;
     None: the horizon); formation: whether any instance may hold a formation (False drops
-    the formation's terms, which `planner=relax` does for families without formations).
+    the formation's terms, which `planner=relax` does for families without formations);
+    safety_first: a candidate inside a box ranks below every candidate outside, the deeper
+    the worse, depth into a static box or revealed pop-up counting `STATIC_WEIGHT` times
+    depth into an intruder's predicted box, whose penalty in the loss it also outweighs so
+    (a no-fly zone is certain, an intruder's box a prediction).
     """
 
     dim: int = 2
@@ -389,13 +395,18 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
     return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
 
 
+def box_depths(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(C,) m each, how deep each vehicle goes into any static box or revealed pop-up, and
+    into any moving box that counts, at positions p (C, T, d) of steps 1..T; 0 outside."""
+    static, sm, moving, mm = _slacks(cfg, inst, p)
+    return tuple(jnp.max(jnp.where(mask, -jnp.max(slack, -1), 0.0), (-2, -1), initial=0.0)
+                 for slack, mask in ((static, sm), (moving, mm)))
+
+
 def box_excess(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> jax.Array:
     """(C,) m how deep each vehicle goes into any box that counts (static, pop-up, moving),
     at positions p (C, T, d) of steps 1..T; 0 outside all of them."""
-    static, sm, moving, mm = _slacks(cfg, inst, p)
-    inside = [jnp.max(jnp.where(mask, -jnp.max(slack, -1), 0.0), (-2, -1), initial=0.0)
-              for slack, mask in ((static, sm), (moving, mm))]
-    return jnp.maximum(*inside)
+    return jnp.maximum(*box_depths(cfg, inst, p))
 
 
 def violation(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: jax.Array) -> jax.Array:
@@ -422,7 +433,7 @@ def _loss(cfg: RelaxConfig, inst: Instance, w: jax.Array, arrive: jax.Array, mu,
         pen += jnp.sum((on & (steps[None] < arrive[:, None])) * hinge(lim.v_min + 0.01 - _smooth_max(speed, 0.1)))
     pen += jnp.sum(on[..., None] * (hinge(inst.position_min + m - p) + hinge(p - inst.position_max + m)))
     static, sm, moving, mm = _slacks(cfg, inst, p)
-    pen += jnp.sum(sm * hinge(m - _smooth_max(static, tau)))
+    pen += (STATIC_WEIGHT if cfg.safety_first else 1.0) * jnp.sum(sm * hinge(m - _smooth_max(static, tau)))
     pen += jnp.sum(mm * hinge(m - _smooth_max(moving, tau)))
     i, j = _pairs(inst.start.shape[0])
     if i.size:
@@ -531,21 +542,26 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
     own, _ = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls))(parts)
     held = lambda excess: excess <= 1e-9
     ranked = lambda excess: jnp.where(held(excess), 0.0, 1e6 + excess)
-    # safety first: any depth into a box outranks every other excess, the deeper the worse
-    first = lambda depth: jnp.where(held(depth), 0.0, 1e9 * (1.0 + depth)) if cfg.safety_first else 0.0
-    depth_of = lambda r: box_excess(cfg, inst, r.states[:, 1:, : cfg.dim]) * inst.active  # (C,)
-    depth = jax.vmap(depth_of)(parts)  # (R K, C)
+    def first(depth):
+        """Safety first: any depth into a box outranks every other excess, the deeper the
+        worse; a static box's or revealed pop-up's depth (..., 0) counts `STATIC_WEIGHT`
+        times an intruder box's (..., 1)."""
+        deepest = jnp.maximum(STATIC_WEIGHT * depth[..., 0], depth[..., 1])
+        return jnp.where(held(deepest), 0.0, 1e9 * (1.0 + deepest)) if cfg.safety_first else 0.0
+
+    depth_of = lambda r: jnp.stack(box_depths(cfg, inst, r.states[:, 1:, : cfg.dim]), -1) * inst.active[:, None]
+    depth = jax.vmap(depth_of)(parts)  # (R K, C, 2)
     # per vehicle: its cheapest candidate among those that keep its own constraints
     per_vehicle = first(depth) + ranked(own) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)
     pick = jnp.argmin(per_vehicle, axis=0)  # (C,)
     mixed_w = ws[pick, jnp.arange(ws.shape[1])]
     mixed = _result(cfg, inst, mixed_w)
-    joint = jnp.argmin(first(jnp.max(depth, -1)) + ranked(parts.violation) + parts.cost)
+    joint = jnp.argmin(first(jnp.max(depth, -2)) + ranked(parts.violation) + parts.cost)
     best = jax.tree_util.tree_map(lambda a: a[joint], parts)
     use_mixed = held(mixed.violation) | (mixed.violation <= best.violation)
     if cfg.safety_first:
-        mixed_depth, best_depth = jnp.max(depth_of(mixed)), jnp.max(depth[joint])
-        use_mixed = jnp.where(held(mixed_depth) & held(best_depth), use_mixed, mixed_depth <= best_depth)
+        mixed_depth, best_depth = first(jnp.max(depth_of(mixed), 0)), first(jnp.max(depth[joint], 0))
+        use_mixed = jnp.where(mixed_depth == best_depth, use_mixed, mixed_depth < best_depth)
     choose = lambda a, b: jnp.where(use_mixed, a, b)
     return jax.tree_util.tree_map(choose, mixed, best), choose(mixed_w, ws[joint])
 

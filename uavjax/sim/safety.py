@@ -59,6 +59,10 @@ class Metrics:
     from each UAV to each intruder over the flight; min_horizontal_uav / min_vertical_uav:
     (..., C, C) m between UAVs; box_distance: (..., C, B) m smallest signed distance to
     each static box (< 0: inside); popup_distance: (..., C, P) m, the same after reveal;
+    popup_warning: (..., C, P) m, each UAV's signed distance to each pop-up at its reveal
+    less the UAV's braking distance then, (v² − v_min²) / 2a at full horizontal force a =
+    f_max / m (< 0: revealed too late, no braking that starts at the reveal stops short of
+    it; +inf where popup_distance is);
     nmac: (...,) events; well_clear_loss: (...,) events; reached_goal_step: (..., C) the
     first step within the goal tolerance as a Euclidean radius, -1 if never (a metric of
     the flight: not the MILP's arrival step, which holds a per-axis window until T);
@@ -77,6 +81,7 @@ class Metrics:
     min_vertical_uav: jax.Array
     box_distance: jax.Array
     popup_distance: jax.Array
+    popup_warning: jax.Array
     nmac: jax.Array
     well_clear_loss: jax.Array
     reached_goal_step: jax.Array
@@ -205,6 +210,13 @@ def evaluate(
     box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], box, inf)
     pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
 
+    lim, horizon = cfg.vehicle, p_u.shape[0] - 1
+    reveal = jnp.clip(scenario.popup_reveal, 0, horizon)  # (P,)
+    at_reveal = signed_box_distance(p_u[reveal].swapaxes(0, 1), scenario.popup_lo, scenario.popup_hi)  # (C, P)
+    speed2 = jnp.sum(v_u[reveal, :, :2] ** 2, -1).T  # (C, P) m²/s²
+    braking = jnp.maximum(speed2 - lim.v_min**2, 0.0) / (2 * lim.f_max / lim.mass)
+    warning = jnp.where(jnp.isfinite(pop), at_reveal - braking, inf)  # +inf: no pair, or never revealed
+
     at_goal = safe_norm(p_u - scenario.uav_goal[None]) <= cfg.vehicle.goal_tolerance  # (T+1, C)
     arrival = jnp.where(jnp.any(at_goal, 0), jnp.argmax(at_goal, 0), -1)
     arrival = jnp.where(scenario.uav_active, arrival, -1)
@@ -221,6 +233,7 @@ def evaluate(
         min_vertical_uav=jnp.where(uu, v_uu, inf),
         box_distance=box,
         popup_distance=pop,
+        popup_warning=warning,
         nmac=n_nmac,
         well_clear_loss=n_wcv,
         reached_goal_step=arrival,

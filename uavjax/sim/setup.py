@@ -28,7 +28,9 @@ class PlannerConfig:
     `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
-    and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses.
+    and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses;
+    first_restarts: the restarts of the closed loop's first plan (no previous plan to start
+    from, and a UAV committed towards a box at step 0 may be too close to turn by the next).
     avoidable: also fly `oracle_of` this planner on every scenario, so that each NMAC is
     known avoidable (the oracle avoided it) or not (straight and relax).
     """
@@ -45,6 +47,7 @@ class PlannerConfig:
     replan_iterations: int = 50
     replan_learning_rate: float = 20.0
     replan_restarts: int = 3
+    first_restarts: int = 6
     avoidable: bool = False
 
     def __post_init__(self):
@@ -63,7 +66,7 @@ class PlannerConfig:
             bad("replan", "must be >= 0 s")
         if self.name == "oracle" and self.replan == 0:
             bad("replan", "planner=oracle is a closed loop: must be > 0 s")
-        for name in ("iterations", "restarts", "replan_iterations", "replan_restarts"):
+        for name in ("iterations", "restarts", "replan_iterations", "replan_restarts", "first_restarts"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
         for name in ("learning_rate", "replan_learning_rate"):
