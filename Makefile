@@ -38,6 +38,7 @@ bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.chapter2
 	$(BIN)/python -m uavjax.bench.traffic
 	$(BIN)/python -m uavjax.bench.closed_loop
+	$(BIN)/python -m uavjax.bench.falsify
 
 clean:
 	rm -rf $(VENV) outputs multirun build *.egg-info

@@ -15,6 +15,10 @@ commands:
   eval [OVERRIDES]   sample encounters, track intruders, plan, fly and score them
                      (Hydra overrides, e.g. n_scenarios=1024 scenario=encounter_2d;
                      -m for a sweep, --help for Hydra's help, --cfg job to print the config)
+  falsify [OVERRIDES] search the encounter family for the encounters that break the
+                     planner (gradients through the whole pipeline) and sample it
+                     by Monte Carlo for the same time; failures.csv, a replayable
+                     bundle of them, falsify.png (the eval's groups; falsify.*)
   validate PROBLEM.json [PLAN.json]
                      check a problem (and a plan for it) against the contract; exit 0
                      when valid, 3 with one line naming the field when not
@@ -365,7 +369,7 @@ def _one_line(e: BaseException) -> str:
     return message
 
 
-def _precheck(args: list[str]) -> None:
+def _precheck(args: list[str], name: str = "eval") -> None:
     """Compose the config once before Hydra runs the job, so that a bad override or a
     bad value is one line of error and exit 2, not Hydra's report of a failed job."""
     if any(a in ("-m", "--multirun") or a.startswith("-") for a in args):
@@ -380,12 +384,16 @@ def _precheck(args: list[str]) -> None:
     overrides = [a for a in args if not a.startswith(("hydra.", "hydra/", "+hydra", "~hydra"))]
     try:
         with initialize_config_dir(config_dir=conf_dir(), version_base=None):
-            cfg = compose(config_name="eval", overrides=overrides)
+            cfg = compose(config_name=name, overrides=overrides)
     except (HydraException, OmegaConfBaseException) as e:
         fail(_one_line(e))
     from .eval_job import build_setup
 
     build_setup(cfg)
+    if name == "falsify":
+        from .falsify_job import falsify_settings
+
+        falsify_settings(cfg)
 
 
 COMMANDS = {"validate": validate, "certify": certify, "certify-batch": certify_batch, "report": report,
@@ -404,6 +412,13 @@ def main(argv: list[str] | None = None) -> None:
         from .eval_job import run_hydra
 
         run_hydra(args, conf_dir())
+    elif command == "falsify":
+        _precheck(args, "falsify")
+        from .config import conf_dir
+        from .eval_job import run_hydra
+        from .falsify_job import run
+
+        run_hydra(args, conf_dir(), "falsify", run)
     elif command in COMMANDS:
         COMMANDS[command](args)
     else:

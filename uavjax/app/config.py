@@ -29,6 +29,7 @@ from ..sim.tracking import TrackerConfig
 from ..studies.chapter2 import Chapter2Config
 from ..studies.chapter3 import Chapter3Config
 from ..studies.chapter4 import Chapter4Config
+from ..studies.falsify import FalsifyConfig
 
 
 def _is_tuple(tp) -> bool:
@@ -126,6 +127,22 @@ class EvalSchema:
     ch2: Any = field(default_factory=lambda: schema(Chapter2Config)())  # the settings of study ch2
 
 
+@dataclass
+class FalsifyJobSchema:
+    """Top level of `uavjax falsify`: the eval's groups and the search's settings."""
+
+    seed: int = 0
+    progress: bool = True
+    plot: bool = True
+    resume: bool = True
+    scenario: Any = MISSING
+    planner: Any = MISSING
+    adsb: Any = MISSING
+    tracking: Any = MISSING
+    safety: Any = MISSING
+    falsify: Any = field(default_factory=lambda: schema(FalsifyConfig)())
+
+
 GROUPS = {
     "scenario": ScenarioConfig,
     "planner": PlannerConfig,
@@ -139,6 +156,7 @@ def register() -> None:
     """Put the schemas into Hydra's ConfigStore (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="eval_schema", node=EvalSchema)
+    cs.store(name="falsify_schema", node=FalsifyJobSchema)
     for group, cls in GROUPS.items():
         cs.store(group=group, name=f"{group}_schema", node=schema(cls))
 
@@ -155,6 +173,8 @@ def conf_dir() -> str:
 
 
 def fail(message: str, code: int = 2):
-    """One line of error and a non-zero exit: how `uavjax eval` reports bad input."""
-    print(f"uavjax eval: error: {message}", file=sys.stderr)
+    """One line of error and a non-zero exit: how `uavjax eval` and `uavjax falsify` report
+    bad input (named after the command being run: `uavjax falsify` or Hydra's argv of it)."""
+    command = "falsify" if "falsify" in " ".join(sys.argv[:2]) else "eval"
+    print(f"uavjax {command}: error: {message}", file=sys.stderr)
     raise SystemExit(code)

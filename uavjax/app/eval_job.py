@@ -43,6 +43,7 @@ def build_setup(cfg):
     from ..grids.maps import MapError
     from ..sim.adsb import AdsbConfig
     from ..sim.replay import replay_traffic
+    from ..sim.scenario import read_bundle
     from ..sim.setup import PlannerConfig, Setup
     from ..sim.tracking import TrackerConfig
 
@@ -59,13 +60,19 @@ def build_setup(cfg):
             safety=to_static(SafetyConfig, cfg.safety),
             planner=to_static(PlannerConfig, cfg.planner),
         )
-        for name in ("n_scenarios", "chunk_size"):
-            if cfg[name] < 1:
-                raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
-        certification(cfg.verify)
-        study_settings(cfg)
+        if "n_scenarios" in cfg:  # the eval's own keys (uavjax falsify shares the rest)
+            for name in ("n_scenarios", "chunk_size"):
+                if cfg[name] < 1:
+                    raise ValueError(f"{name}: must be >= 1, got {cfg[name]}")
+            certification(cfg.verify)
+            study_settings(cfg)
         if scenario.family == "replay":
             replay_traffic(scenario)  # read and placed once, here: a bad recording is one line
+        if scenario.family == "bundle":
+            seed = int(read_bundle(scenario)["seed"])
+            if "seed" in cfg and cfg.seed != seed:
+                raise ValueError(f"seed: the bundle {scenario.bundle} was found with seed={seed} (its encounters and "
+                                 f"ADS-B streams are that run's): replay it with seed={seed}, got {cfg.seed}")
     except MapError as e:  # a map that is not one, a start in an obstacle, a walled-off goal: bad input
         fail(str(e).splitlines()[0], code=3)
     except (ValueError, TypeError, ContractError, RecordingError) as e:
@@ -130,12 +137,13 @@ def certification(node=None) -> Certification:
     return Certification(sample, limits, node.path, backend)
 
 
-def run_hydra(args: list[str], config_dir: str) -> None:
+def run_hydra(args: list[str], config_dir: str, name: str = "eval", task=None) -> None:
+    """Run Hydra app `name` (its config conf/NAME.yaml) with `task` (default: the eval's)."""
     import hydra
 
     register()
-    sys.argv = ["uavjax eval", *args]
-    hydra.main(config_path=config_dir, config_name="eval", version_base=None)(run)()
+    sys.argv = [f"uavjax {name}", *args]
+    hydra.main(config_path=config_dir, config_name=name, version_base=None)(task or run)()
 
 
 def run(cfg) -> dict:

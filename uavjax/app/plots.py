@@ -1,4 +1,5 @@
-"""Figures: a few scenarios seen from above, and the distribution of minimum separation."""
+"""Figures: a few scenarios seen from above, and the distribution of minimum separation;
+the certified plans; the failures `uavjax falsify` found."""
 
 from __future__ import annotations
 
@@ -14,7 +15,6 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
 
     n_keep = sample["f_states"].shape[0]
     n_panels = n_keep + 1
@@ -22,35 +22,10 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     rows = -(-n_panels // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 4.6 * rows), squeeze=False)
     axes = axes.ravel()
-    half = np.asarray(setup.scenario.airspace[:2]) / 2
     for i in range(n_keep):
-        ax = axes[i]
-        for lo, hi, on in zip(sample["s_box_lo"][i], sample["s_box_hi"][i], sample["s_box_active"][i]):
-            if on:
-                ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), color="0.6", alpha=0.6))
-        for lo, hi, on, t in zip(sample["s_popup_lo"][i], sample["s_popup_hi"][i], sample["s_popup_active"][i],
-                                 sample["s_popup_reveal"][i]):
-            if on:
-                ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), fill=False, ls="--", color="tab:orange"))
-                ax.annotate(f"t={t}", lo[:2], color="tab:orange", fontsize=7)
-        for j, on in enumerate(sample["s_intruder_active"][i]):
-            if on:
-                track = sample["s_intruder"][i][:, j, :2]
-                ax.plot(track[:, 0], track[:, 1], color="tab:red", lw=1)
-                ax.plot(*track[0], "o", color="tab:red", ms=3)
-        for c, on in enumerate(sample["s_uav_active"][i]):
-            if on:
-                p = sample["f_states"][i, c, :, :2]
-                ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5)
-                ax.plot(*p[0], "o", color="tab:blue", ms=4)
-                ax.plot(*sample["s_uav_goal"][i, c, :2], "x", color="tab:blue")
-        ax.set_xlim(-1.3 * half[0], 1.3 * half[0])
-        ax.set_ylim(-1.3 * half[1], 1.3 * half[1])
-        ax.add_patch(Rectangle(-half, *(2 * half), fill=False, color="k", lw=0.5))
-        ax.set_aspect("equal")
-        ax.set_title(f"scenario {sample['s_index'][i]} (blue: UAVs, red: intruders)", fontsize=9)
-        ax.set_xlabel("east (m)")
-        ax.set_ylabel("north (m)")
+        _top_view(axes[i], {k[2:]: v[i] for k, v in sample.items() if k.startswith("s_")}, sample["f_states"][i],
+                  setup.scenario.airspace)
+        axes[i].set_title(f"scenario {sample['s_index'][i]} (blue: UAVs, red: intruders)", fontsize=9)
     ax = axes[n_keep]
     minimum = np.min(results["m_min_horizontal"], axis=(1, 2), initial=np.inf)
     minimum = minimum[np.isfinite(minimum)]
@@ -65,6 +40,78 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     ax.legend(fontsize=8)
     for ax in axes[n_panels:]:
         ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _top_view(ax, s: dict, states, airspace) -> None:
+    """ONE scenario from above: static boxes (grey), pop-ups (dashed, with their reveal
+    step), the true intruder tracks (red), the UAVs' flown paths (blue) and goals (x).
+    s: the Scenario's fields (numpy, no batch axis); states: (C, T+1, 2d) the flight."""
+    from matplotlib.patches import Rectangle
+
+    half = np.asarray(airspace[:2]) / 2
+    for lo, hi, on in zip(s["box_lo"], s["box_hi"], s["box_active"]):
+        if on:
+            ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), color="0.6", alpha=0.6))
+    for lo, hi, on, t in zip(s["popup_lo"], s["popup_hi"], s["popup_active"], s["popup_reveal"]):
+        if on:
+            ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), fill=False, ls="--", color="tab:orange"))
+            ax.annotate(f"t={t}", lo[:2], color="tab:orange", fontsize=7)
+    for j, on in enumerate(s["intruder_active"]):
+        if on:
+            track = s["intruder"][:, j, :2]
+            ax.plot(track[:, 0], track[:, 1], color="tab:red", lw=1)
+            ax.plot(*track[0], "o", color="tab:red", ms=3)
+    for c, on in enumerate(s["uav_active"]):
+        if on:
+            p = states[c, :, :2]
+            ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5)
+            ax.plot(*p[0], "o", color="tab:blue", ms=4)
+            ax.plot(*s["uav_goal"][c, :2], "x", color="tab:blue")
+    ax.set_xlim(-1.3 * half[0], 1.3 * half[0])
+    ax.set_ylim(-1.3 * half[1], 1.3 * half[1])
+    ax.add_patch(Rectangle(-half, *(2 * half), fill=False, color="k", lw=0.5))
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+
+
+def falsify_figure(path: Path, setup, rows: list[dict], results: dict, n_worst: int = 3) -> None:
+    """`uavjax falsify`: the worst confirmed failures from above (`rows`: s_ their scenario
+    fields, f_states their flights; the closest approach marked), and the closest separation found so far against search time, gradient
+    search and Monte Carlo, with the confirmed failures found so far."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worst = sorted(rows, key=lambda r: float(r["closest"]))[:n_worst]
+    fig, axes = plt.subplots(1, len(worst) + 1, figsize=(5 * (len(worst) + 1), 4.6), squeeze=False)
+    axes = axes.ravel()
+    d = setup.scenario.dim
+    for ax, r in zip(axes, worst):
+        _top_view(ax, {k[2:]: v for k, v in r.items() if k.startswith("s_")}, r["f_states"], setup.scenario.airspace)
+        t, c, i = int(r["at_step"]), int(r["uav"]), int(r["intruder"])
+        ax.plot(*r["f_states"][c, t, :2], "*", color="k", ms=10)
+        ax.plot(*r["s_intruder"][t, i, :2], "*", color="tab:red", ms=10)
+        ax.set_title(f"{str(r['method']).replace('_', ' ')}: scenario {int(r['s_index'])}, {r['cause']}\n"
+                     f"closest {float(r['closest']):.2f} of the cylinder at {t * setup.scenario.dt:g} s", fontsize=9)
+    ax = axes[-1]
+    colours = {"gradient": "tab:blue", "monte_carlo": "tab:gray"}
+    twin = ax.twinx()
+    for m, res in results.items():
+        h = res["history"]
+        if h["elapsed_s"]:
+            label = m.replace("_", " ")
+            ax.step(h["elapsed_s"], h["closest"], where="post", color=colours[m], label=f"{label}: closest")
+            twin.step(h["elapsed_s"], h["failures"], where="post", color=colours[m], ls="--")
+    twin.set_ylabel("confirmed failures so far (dashed)")
+    ax.axhline(1.0, color="tab:red", lw=0.8, ls=":")
+    ax.set(xlabel="search time (s, compile excluded)", ylabel="closest separation found (cylinder units; < 1: inside)",
+           title=f"{d}-D, planner {setup.planner.name}")
+    ax.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -46,20 +46,27 @@ class Outcome:
 def run_one(setup: Setup, key, index) -> Outcome:
     """Evaluate scenario `index` of the run with root `key`."""
     k_scenario, _ = jax.random.split(key)
-    return fly_scenario(setup, sample_one(k_scenario, setup.scenario, index), key, index)
+    scenario = sample_one(k_scenario, setup.scenario, index)
+    return fly_scenario(setup, scenario, key, scenario.index)  # a bundle's scenario keeps its own index
+
+
+def adsb_keys(setup: Setup, key, index):
+    """The ADS-B report streams of scenario `index` of the run with root `key`: (I,) keys."""
+    _, k_adsb = jax.random.split(key)
+    return jax.random.split(jax.random.fold_in(k_adsb, index), setup.scenario.max_intruders)
 
 
 def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     """Evaluate ONE given scenario (e.g. a hand-built encounter) as scenario `index` of
     the run with root `key`: its ADS-B reports, tracks and plan draw on the run's streams."""
-    _, k_adsb = jax.random.split(key)
     cfg = setup.scenario
-    keys = jax.random.split(jax.random.fold_in(k_adsb, index), cfg.max_intruders)
+    keys = adsb_keys(setup, key, index)
     if setup.adsb.source == "recorded":
         reports = recorded_reports(scenario.intruder, scenario.intruder_reported)
     else:
-        one = lambda k, x: sample_reports(k, setup.adsb, cfg.dt, x)
-        reports = jax.vmap(one, in_axes=(0, 1), out_axes=1)(keys, scenario.intruder)  # (T+1, I, ...)
+        noise = scenario.report_noise  # (T+1, I, 2, d) when the scenario carries its own draws
+        one = lambda k, x, e: sample_reports(k, setup.adsb, cfg.dt, x, e)
+        reports = jax.vmap(one, in_axes=(0, 1, None if noise is None else 1), out_axes=1)(keys, scenario.intruder, noise)
     model = setup.axis_model()
     tracks = track(setup.tracking, model, reports.pos, reports.vel, reports.received)
     fused = reports.received & ~tracks.rejected  # what the innovation gate let in

@@ -518,8 +518,9 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
     lim = cfg.vehicle
     rate = cfg.learning_rate / (lim.f_max / lim.mass * cfg.dt**2 * cfg.horizon**2 / 2)
     # a short second-moment memory: the penalty weight grows 1000-fold, and a long memory of
-    # its early gradients would freeze the cost's small ones
-    opt = optax.adam(optax.cosine_decay_schedule(rate, n, alpha=0.1), b2=0.9)
+    # its early gradients would freeze the cost's small ones; eps_root keeps the gradient
+    # THROUGH the descent finite where a second moment is 0 (an inactive vehicle's forces)
+    opt = optax.adam(optax.cosine_decay_schedule(rate, n, alpha=0.1), b2=0.9, eps_root=1e-18)
     if arrivals is None:
         arrivals = earliest_arrival(cfg, inst)[None] + jnp.asarray(cfg.arrival_offsets)[:, None]
     arrivals = jnp.minimum(arrivals, cfg.horizon)

@@ -128,13 +128,23 @@ class Reports:
     received: jax.Array
 
 
-def sample_reports(key, cfg: AdsbConfig, dt: float, truth: jax.Array) -> Reports:
-    """Reports of ONE intruder from its true track `truth` (T+1, 2d) [p m, v m/s]."""
+def report_noise(key, n: int, dim: int, dtype=None) -> jax.Array:
+    """The standard-normal draws (n, 2, d) of the position and velocity noise that
+    `sample_reports(key, ...)` makes (the same numbers)."""
+    _, _, _, k_pos, k_vel, _, _ = jax.random.split(key, 7)
+    dtype = dtype or jax.dtypes.canonicalize_dtype(float)
+    return jnp.stack([jax.random.normal(k_pos, (n, dim), dtype), jax.random.normal(k_vel, (n, dim), dtype)], 1)
+
+
+def sample_reports(key, cfg: AdsbConfig, dt: float, truth: jax.Array, noise: jax.Array | None = None) -> Reports:
+    """Reports of ONE intruder from its true track `truth` (T+1, 2d) [p m, v m/s];
+    `noise` (T+1, 2, d): the position and velocity noise as standard normals (default:
+    drawn from `key`, `report_noise`), scaled here by the NACp and NACv σ."""
     n, two_d = truth.shape
     dim = two_d // 2
     period = cfg.period_steps(dt)
     p_lose, p_recover = cfg.channel(dt)
-    k_phase, k_chan, k_init, k_pos, k_vel, k_out, k_outn = jax.random.split(key, 7)
+    k_phase, k_chan, k_init, _, _, k_out, k_outn = jax.random.split(key, 7)  # 3, 4: report_noise
     phase = jax.random.randint(k_phase, (), 0, period)
     on_schedule = (jnp.arange(n) - phase) % period == 0
 
@@ -155,11 +165,11 @@ def sample_reports(key, cfg: AdsbConfig, dt: float, truth: jax.Array) -> Reports
     p_true, v_true = truth[:, :dim], truth[:, dim:]
     sp = jnp.asarray(cfg.pos_sigma(dim), truth.dtype)
     sv = jnp.asarray(cfg.vel_sigma(dim), truth.dtype)
-    noise = jax.random.normal(k_pos, (n, dim), truth.dtype) * sp
+    noise = report_noise(key, n, dim, truth.dtype) if noise is None else noise.astype(truth.dtype)
     outlier = jax.random.uniform(k_out, (n, 1)) < cfg.outlier_prob
     gross = jax.random.normal(k_outn, (n, dim), truth.dtype) * sp * cfg.outlier_scale
-    pos = p_true - cfg.latency_s * v_true + jnp.where(outlier, gross, noise)
-    vel = v_true + jax.random.normal(k_vel, (n, dim), truth.dtype) * sv
+    pos = p_true - cfg.latency_s * v_true + jnp.where(outlier, gross, noise[:, 0] * sp)
+    vel = v_true + noise[:, 1] * sv
     return Reports(pos=pos, vel=vel, received=received)
 
 

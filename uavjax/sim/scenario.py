@@ -8,9 +8,10 @@ padded to the maxima and `*_active` masks say which entries exist.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +20,7 @@ import numpy as np
 from .dynamics import VehicleLimits
 from .replay import PLACEMENTS, replay_traffic
 
-FAMILIES = ("encounter", "replay")
+FAMILIES = ("encounter", "replay", "bundle")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
 
 
@@ -31,7 +32,9 @@ class ScenarioConfig:
     inclusive (lo, hi) pairs. Intruder motion: straight, turning (constant turn rate) or
     accelerating (constant along-track acceleration), drawn with `motion_probs`; each
     intruder is aimed at a random UAV's nominal path at a time within `encounter_window`
-    (fractions of the horizon) with a Gaussian miss distance.
+    (fractions of the horizon) with a Gaussian miss distance. `family`: "encounter"
+    (sampled so), "replay" (recorded traffic from `recording`) or "bundle" (the scenarios
+    of a `bundle` file, e.g. the failures `uavjax falsify` found, replayed as they were).
     """
 
     family: str = "encounter"
@@ -63,6 +66,7 @@ class ScenarioConfig:
     reference: tuple[float, ...] = ()
     placement: str = "in_place"
     band: tuple[float, float] = (0.0, 1500.0)
+    bundle: str = ""
 
     def __post_init__(self):
         def bad(name, why):
@@ -111,6 +115,8 @@ class ScenarioConfig:
             bad("formation", f"must be one of {FORMATIONS}, got {self.formation!r}")
         if self.family == "replay" and not self.recording:
             bad("recording", "the replay family needs the path of a recorded ADS-B CSV")
+        if self.family == "bundle" and not self.bundle:
+            bad("bundle", "the bundle family needs the path of a scenario bundle (.npz, as uavjax falsify writes)")
         if self.reference and len(self.reference) != 3:
             bad("reference", f"must be (lat deg, lon deg, alt m), got {self.reference}")
         if self.placement not in PLACEMENTS:
@@ -151,6 +157,10 @@ class Scenario:
     popup_lo, popup_hi: (..., P, d) m; popup_reveal: (..., P) int step from which the
     pop-up exists; popup_active: (..., P) bool.
     index: (...,) int, the scenario's index in its run (with the seed, its identity).
+    intruder_reported: (..., T+1, I) bool, the steps a recording has a report of
+    (replayed traffic only); report_noise: (..., T+1, I, 2, d) the standard-normal draws
+    of the ADS-B position and velocity noise (`adsb.sample_reports`) when they are part
+    of the scenario (found by `uavjax falsify`), else None: drawn from the run's stream.
     """
 
     uav_start: jax.Array
@@ -168,6 +178,7 @@ class Scenario:
     popup_active: jax.Array
     index: jax.Array
     intruder_reported: jax.Array | None = None
+    report_noise: jax.Array | None = None
 
 
 def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
@@ -256,61 +267,109 @@ def _sample_boxes(key, cfg: ScenarioConfig, count_range, points, points_active):
     return lo, hi, active
 
 
-def intruder_track(cfg: ScenarioConfig, anchor_step, anchor_state, speed, heading, turn_rate, accel, climb):
-    """TRUE states of ONE intruder, (T+1, 2d), passing `anchor_state` at `anchor_step`.
+def intruder_track(cfg: ScenarioConfig, anchor_time, anchor_state, speed, heading, turn_rate, accel, climb):
+    """TRUE states of ONE intruder, (T+1, 2d), passing `anchor_state` at `anchor_time` s.
 
     Speed s(τ) = clip(s + a τ) within `intruder_speed`, heading ψ(τ) = ψ + ω τ (from
     north, clockwise), constant climb rate; positions integrate the velocity with the
-    trapezoid rule on the step grid (exact for straight and accelerating tracks).
+    trapezoid rule on the step grid (exact for straight and accelerating tracks), and
+    the anchor between two steps is their linear interpolation (so the track is a
+    continuous function of every argument: `uavjax.studies.falsify` differentiates it).
     """
-    dt = cfg.dt
-    tau = (jnp.arange(cfg.horizon + 1) - anchor_step) * dt
+    dt, T = cfg.dt, cfg.horizon
+    tau = jnp.arange(T + 1) * dt - anchor_time
     s = jnp.clip(speed + accel * tau, *cfg.intruder_speed)
     psi = heading + turn_rate * tau
     vel = jnp.stack([s * jnp.sin(psi), s * jnp.cos(psi)], -1)
     if cfg.dim == 3:
-        vel = jnp.concatenate([vel, jnp.full((cfg.horizon + 1, 1), climb)], -1)
+        vel = jnp.concatenate([vel, jnp.broadcast_to(climb, (T + 1, 1))], -1)
     steps = 0.5 * dt * (vel[1:] + vel[:-1])
     pos = jnp.concatenate([jnp.zeros((1, cfg.dim)), jnp.cumsum(steps, 0)])
-    pos = pos - pos[anchor_step] + anchor_state
+    at = anchor_time / dt
+    lo = jnp.clip(jnp.floor(at), 0, max(T - 1, 0)).astype(jnp.int32)
+    frac = at - lo
+    anchor = (1 - frac) * pos[lo] + frac * pos[jnp.minimum(lo + 1, T)]
+    pos = pos - anchor + anchor_state
     return jnp.concatenate([pos, vel], -1)
+
+
+def aim_point(cfg: ScenarioConfig, uav_state, uav_goal, target, time):
+    """Where UAV `target` is at `time` s on its nominal route (straight at cruise, then
+    held at the goal): (position (d,) m, velocity (d,) m/s, zero once it reached its goal)."""
+    dim = cfg.dim
+    start, goal = uav_state[target, :dim], uav_goal[target]
+    leg = goal - start
+    length = jnp.linalg.norm(leg)
+    flown = jnp.linalg.norm(uav_state[target, dim:]) * time
+    nominal = start + leg / length * jnp.minimum(flown, length)
+    return nominal, jnp.where(flown < length, uav_state[target, dim:], 0.0)
 
 
 def _anchor(k_target, k_step, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
     """Where an intruder meets the UAVs: a random active UAV and a step within the
-    encounter window; returns (step, the UAV's nominal position then (d,) m, its nominal
-    velocity then (d,) m/s: zero once it reached its goal)."""
-    dim = cfg.dim
+    encounter window; returns (the UAV, step, its nominal position then (d,) m, its
+    nominal velocity then (d,) m/s: zero once it reached its goal)."""
     target = jax.random.categorical(k_target, jnp.where(uav_active, 0.0, -jnp.inf))
     step = _random_step(k_step, cfg.encounter_window, cfg.horizon)
-    start, goal = uav_state[target, :dim], uav_goal[target]
-    leg = goal - start
-    length = jnp.linalg.norm(leg)
-    cruise = jnp.linalg.norm(uav_state[target, dim:])
-    flown = cruise * step * cfg.dt
-    nominal = start + leg / length * jnp.minimum(flown, length)
-    return step, nominal, jnp.where(flown < length, uav_state[target, dim:], 0.0)
+    return (target, step, *aim_point(cfg, uav_state, uav_goal, target, step * cfg.dt))
 
 
-def _sample_intruders(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active):
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class IntruderDraws:
+    """The draws of ONE scenario's intruders that `intruder_tracks` turns into their TRUE
+    paths (the encounter family's random parameters; leading axes `...` when batched).
+
+    target: (..., I) int the UAV each is aimed at; motion: (..., I) int 0 straight,
+    1 turning, 2 accelerating; anchor_time: (..., I) s when it passes its aim point;
+    miss: (..., I, d) m the aim point's offset from the target's nominal position then;
+    speed: (..., I) m/s at the aim point; heading: (..., I) rad from north, clockwise;
+    turn_rate: (..., I) rad/s; accel: (..., I) m/s² along track; climb: (..., I) m/s.
+    """
+
+    target: jax.Array
+    motion: jax.Array
+    anchor_time: jax.Array
+    miss: jax.Array
+    speed: jax.Array
+    heading: jax.Array
+    turn_rate: jax.Array
+    accel: jax.Array
+    climb: jax.Array
+
+
+def intruder_tracks(cfg: ScenarioConfig, draws: IntruderDraws, uav_state, uav_goal) -> jax.Array:
+    """The TRUE paths (T+1, I, 2d) of ONE scenario's intruders from their draws."""
+
+    def one(target, time, miss, speed, heading, omega, accel, climb):
+        nominal, _ = aim_point(cfg, uav_state, uav_goal, target, time)
+        return intruder_track(cfg, time, nominal + miss, speed, heading, omega, accel, climb)
+
+    d = draws
+    tracks = jax.vmap(one)(d.target, d.anchor_time, d.miss, d.speed, d.heading, d.turn_rate, d.accel, d.climb)
+    return jnp.swapaxes(tracks, 0, 1)
+
+
+def _draw_intruders(key, cfg: ScenarioConfig, uav_active):
+    """The intruders' count mask (I,) and their draws (thesis 3.2; docs/models.md, "Scenarios")."""
     I, dim = cfg.max_intruders, cfg.dim
     k_n, k_each = jax.random.split(key)
     active = _count_mask(k_n, cfg.n_intruders, I)
 
     def one(k):
         ks = jax.random.split(k, 9)
-        step, nominal, _ = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
+        target = jax.random.categorical(ks[0], jnp.where(uav_active, 0.0, -jnp.inf))
+        step = _random_step(ks[1], cfg.encounter_window, cfg.horizon)
         miss = jax.random.normal(ks[2], (dim,)) * jnp.array([cfg.miss_distance] * 2 + [cfg.miss_vertical] * (dim - 2))
         motion = jax.random.categorical(ks[3], jnp.log(jnp.asarray(cfg.motion_probs)))
         omega = jnp.where(motion == 1, _uniform(ks[4], (-1, 1)) * math.radians(cfg.intruder_turn_rate_deg), 0.0)
         accel = jnp.where(motion == 2, _uniform(ks[5], (-1, 1)) * cfg.intruder_accel, 0.0)
-        climb = _uniform(ks[6], (-1, 1)) * cfg.intruder_vertical_speed
+        climb = _uniform(ks[6], (-1, 1)) * cfg.intruder_vertical_speed if dim == 3 else jnp.zeros(())
         speed = _uniform(ks[7], cfg.intruder_speed)
         heading = jax.random.uniform(ks[8], maxval=2 * math.pi)
-        return intruder_track(cfg, step, nominal + miss, speed, heading, omega, accel, climb)
+        return IntruderDraws(target, motion, step * cfg.dt, miss, speed, heading, omega, accel, climb)
 
-    tracks = jax.vmap(one)(jax.random.split(k_each, I))  # (I, T+1, 2d)
-    return jnp.swapaxes(tracks, 0, 1), active
+    return active, jax.vmap(one)(jax.random.split(k_each, I))
 
 
 def _recorded_window(traffic, cfg: ScenarioConfig, row, tracks):
@@ -361,7 +420,7 @@ def _replay_transplant(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active
 
     def one(k):
         ks = jax.random.split(k, 7)
-        step, nominal, v_uav = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
+        _, step, nominal, v_uav = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
         row = jax.random.randint(ks[2], (), 0, len(traffic.starts))
         track_ = jax.random.categorical(ks[3], jnp.where(jnp.asarray(traffic.members)[row], 0.0, -jnp.inf))
         states, reported = _recorded_window(traffic, cfg, row, track_[None])
@@ -383,7 +442,16 @@ def _replay_transplant(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active
 
 
 def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
-    """Scenario `index` of the run with root `key` (thesis 3.11-3.36; docs/models.md, "Scenarios")."""
+    """Scenario `index` of the run with root `key` (thesis 3.11-3.36; docs/models.md,
+    "Scenarios"); for the bundle family, encounter `index` of the bundle file."""
+    if cfg.family == "bundle":
+        return bundled(key, cfg, index)
+    return sample_encounter(key, cfg, index)[0]
+
+
+def sample_encounter(key, cfg: ScenarioConfig, index) -> tuple[Scenario, IntruderDraws | None]:
+    """Scenario `index` of the run with root `key` and, for the encounter family, its
+    intruders' draws (None for replayed traffic)."""
     k = jax.random.fold_in(key, index)
     k_uav, k_box, k_pop, k_int, k_rev = jax.random.split(k, 5)
     state, goal, cruise, uav_active = _sample_uavs(k_uav, cfg)
@@ -392,14 +460,15 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
     box_lo, box_hi, box_active = _sample_boxes(k_box, cfg, cfg.n_boxes, points, points_active)
     pop_lo, pop_hi, pop_active = _sample_boxes(k_pop, cfg, cfg.n_popups, points, points_active)
     reveal = _random_step(k_rev, cfg.popup_reveal, cfg.horizon, (cfg.n_popups[1],))
-    reported = None
+    reported, draws = None, None
     if cfg.family == "replay" and cfg.placement == "in_place":
         intruder, intruder_active, reported = _replay_in_place(k_int, cfg)
     elif cfg.family == "replay":
         intruder, intruder_active, reported = _replay_transplant(k_int, cfg, state, goal, uav_active)
     else:
-        intruder, intruder_active = _sample_intruders(k_int, cfg, state, goal, uav_active)
-    return Scenario(
+        intruder_active, draws = _draw_intruders(k_int, cfg, uav_active)
+        intruder = intruder_tracks(cfg, draws, state, goal)
+    scenario = Scenario(
         uav_start=state,
         uav_goal=goal,
         uav_cruise=cruise,
@@ -416,6 +485,58 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
         index=jnp.asarray(index, jnp.int32),
         intruder_reported=reported,
     )
+    return scenario, draws
+
+
+# ---------------------------------------------------------------- the bundle family
+
+
+def with_draws(cfg: ScenarioConfig, scenario: Scenario, draws: IntruderDraws, noise=None) -> Scenario:
+    """ONE `scenario` with the intruders of `draws` and, when given, its own ADS-B noise
+    draws (T+1, I, 2, d)."""
+    tracks = intruder_tracks(cfg, draws, scenario.uav_start, scenario.uav_goal)
+    return dataclasses.replace(scenario, intruder=tracks, report_noise=noise)
+
+
+@lru_cache(maxsize=8)
+def read_bundle(cfg: ScenarioConfig) -> dict[str, np.ndarray]:
+    """The encounters of `scenario.bundle` (an .npz as `uavjax falsify` writes it: `seed`
+    (), `index` (K,) the context scenarios, `draw_*` (K, I, ...) the `IntruderDraws` fields
+    and optionally `report_noise` (K, T+1, I, 2, d)), checked against the config's shapes."""
+    path = cfg.bundle
+    bad = lambda why: ValueError(f"scenario.bundle: {path}: {why}")
+    try:
+        with np.load(path) as f:
+            data = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as e:
+        raise bad(f"not a readable .npz bundle ({e})") from None
+    fields = [f"draw_{f.name}" for f in dataclasses.fields(IntruderDraws)]
+    missing = [k for k in ["seed", "index"] + fields if k not in data]
+    if missing:
+        raise bad(f"lacks {', '.join(missing)}")
+    n, I, d = len(data["index"]), cfg.max_intruders, cfg.dim
+    if n == 0:
+        raise bad("holds no encounter")
+    if data["draw_miss"].shape != (n, I, d):
+        raise bad(f"its encounters have {data['draw_miss'].shape[1:]} intruders x dims, the scenario settings "
+                  f"({I}, {d}): replay it with the settings of the run that wrote it")
+    if "report_noise" in data and data["report_noise"].shape != (n, cfg.horizon + 1, I, 2, d):
+        raise bad(f"its ADS-B noise has shape {data['report_noise'].shape[1:]}, the scenario settings need "
+                  f"{(cfg.horizon + 1, I, 2, d)}")
+    return data
+
+
+def bundled(key, cfg: ScenarioConfig, index) -> Scenario:
+    """Encounter `index` (modulo their number) of the bundle file: the family's scenario of
+    its context index (drawn with root `key`: the bundle's seed) with the bundle's intruder
+    draws and ADS-B noise. It keeps the context's index, so the ADS-B and planner streams
+    are the ones of the run that wrote it, and it replays exactly."""
+    data = read_bundle(cfg)
+    row = jnp.asarray(index) % len(data["index"])
+    scenario, _ = sample_encounter(key, cfg, jnp.asarray(data["index"])[row])
+    draws = IntruderDraws(**{f.name: jnp.asarray(data[f"draw_{f.name}"])[row] for f in dataclasses.fields(IntruderDraws)})
+    noise = jnp.asarray(data["report_noise"])[row] if "report_noise" in data else None
+    return with_draws(cfg, scenario, draws, noise)
 
 
 @partial(jax.jit, static_argnames=("cfg", "n"))
