@@ -49,6 +49,13 @@ def test_the_search_coordinates_are_the_familys_draws():
         np.testing.assert_allclose(getattr(flown, name), getattr(evaluated, name), atol=1e-6, err_msg=name)
 
 
+def test_monte_carlo_is_the_eval_of_the_family(tmp_path):
+    res = search(STRAIGHT, FalsifyConfig(starts=8, budget_s=0, rounds=1), "monte_carlo", 0, tmp_path)
+    nmac = jax.jit(jax.vmap(lambda i: run_one(STRAIGHT, KEY, i).metrics.nmac))(jnp.arange(8))
+    assert 0 < len(res["failures"]["index"]) < 8
+    np.testing.assert_array_equal(np.sort(res["failures"]["index"]), np.flatnonzero(np.asarray(nmac) > 0))
+
+
 @pytest.mark.parametrize("planner", [PlannerConfig(name="straight"),
                                      PlannerConfig(name="relax", iterations=15, restarts=1, arrival_offsets=(0,),
                                                    lookahead=40.0)])
@@ -96,8 +103,7 @@ def _worst_headings(scenario, draws):
 
 def test_the_search_finds_the_closed_form_worst_heading():
     setup = Setup(scenario=LINE, planner=PlannerConfig(name="straight"))
-    fcfg = FalsifyConfig(search=("heading",), step="adam", iterations=200, learning_rate=0.02, temperature=0.02,
-                         starts=1)
+    fcfg = FalsifyConfig(search=("heading",), target=0.0, iterations=40, temperature=0.02, starts=1, aim_steps=0)
     index = jnp.arange(1)
     z, opt = start_chains(setup, fcfg, KEY, index)
     scenario, draws = sample_encounter(jax.random.split(KEY)[0], LINE, 0)
@@ -118,7 +124,8 @@ def test_failures_replay_exactly_with_the_eval_and_resume(tmp_path):
 
     from uavjax.app.eval_job import build_setup, evaluate_run
 
-    fcfg = FalsifyConfig(starts=4, iterations=2, budget_s=0, rounds=2, likelihood_weight=1e-3, explain=0)
+    fcfg = FalsifyConfig(starts=4, iterations=2, budget_s=0, rounds=2, likelihood_weight=1e-3, explain=0,
+                         monte_carlo=False)
     first = falsify(STRAIGHT, fcfg, 0, tmp_path, progress=False, plot=True)
     assert first["methods"]["gradient"]["rounds"] == 2
     # a rerun with a larger budget resumes: the first rounds are not computed again
