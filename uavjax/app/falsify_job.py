@@ -356,7 +356,10 @@ def falsify(setup, fcfg, seed: int, out_dir: Path, progress: bool = True, plot: 
         from .plots import falsify_figure
 
         causes = {(str(r["method"]), int(r["index"])): r["cause"] for r in rows}
-        worst = _closest([w for res in results.values() for w in res["worst"]], 3)
+        distinct = {}  # one panel per encounter: both methods find a context that fails at its own draws
+        for w in _closest([w for res in results.values() for w in res["worst"]], 6):
+            distinct.setdefault(int(w["s_index"]), w)
+        worst = list(distinct.values())[:3]
         for w in worst:
             w["cause"] = causes.get((str(w["method"]), int(w["s_index"])), "")
         falsify_figure(out_dir / "falsify.png", setup, worst, results)
