@@ -11,7 +11,7 @@ scenarios per second. Last line: ratio=<straight NMAC rate / closed-loop NMAC ra
 the figures; avoidable: the scenarios with a closed-loop NMAC that the oracle avoided.
 
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
-        [--intruder-box 75] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
+        [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
         [--turn-window 10]
 """
 
@@ -27,6 +27,7 @@ def main(argv=None):
     parser.add_argument("--chunk", type=int, default=256)
     parser.add_argument("--lookahead", type=float, default=None, help="s (default: the planner's)")
     parser.add_argument("--intruder-box", type=float, default=None, help="m (default: safety's)")
+    parser.add_argument("--intruder-box-vertical", type=float, default=None, help="m (default: safety's)")
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
     parser.add_argument("--replan-iterations", type=int, default=None)
     parser.add_argument("--replan-restarts", type=int, default=None)
@@ -44,7 +45,9 @@ def main(argv=None):
 
     tuning = {k: v for k, v in (("lookahead", args.lookahead), ("replan_iterations", args.replan_iterations),
                                 ("replan_restarts", args.replan_restarts)) if v is not None}
-    safety = SafetyConfig() if args.intruder_box is None else SafetyConfig(intruder_box=args.intruder_box)
+    boxes = {k: v for k, v in (("intruder_box", args.intruder_box), ("intruder_box_vertical", args.intruder_box_vertical))
+             if v is not None}
+    safety = SafetyConfig(**boxes)
     planners = {
         "straight": PlannerConfig(name="straight"),
         "open": PlannerConfig(name="relax", **tuning),
@@ -53,7 +56,7 @@ def main(argv=None):
     }
     tracking = TrackerConfig() if args.turn_window is None else TrackerConfig(turn_window=args.turn_window)
     key, chunk = jax.random.key(0), min(args.chunk, args.n)
-    print(f"backend={jax.default_backend()} n={args.n} chunk={chunk} intruder_box={safety.intruder_box} "
+    print(f"backend={jax.default_backend()} n={args.n} chunk={chunk} intruder_box={safety.intruder_half(3)} "
           f"tuning={tuning} replan={args.replan} turn_window={tracking.turn_window}")
     rates, nmac = {}, {}
     with Progress() as progress:

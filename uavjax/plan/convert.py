@@ -27,7 +27,7 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
 
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
-    the box `half_size` + 2σ of the predicted position, swept over the steps within
+    the box `half_size` (() or (d,) m) + 2σ of the predicted position, swept over the steps within
     every/2 of each plan step (`swept`). Pure JAX (it runs inside the planner; `step` may
     be traced).
     """
@@ -35,7 +35,7 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
-    centre, half = means[..., 0], half_size + 2.0 * position_sigma(covs)
+    centre, half = means[..., 0], jnp.asarray(half_size) + 2.0 * position_sigma(covs)
     if turn_steps:
         omega = turn_rates(track_, turn_steps, model.dt)[step]
         centre = jnp.moveaxis(turn_path(track_.position[step], track_.velocity[step], omega, n_steps, model.dt), 0, 1)

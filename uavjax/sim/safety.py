@@ -28,8 +28,11 @@ class SafetyConfig:
     planning margins a `verify.Problem` gets: intruder_box, the half-size of an intruder's
     box before its 2σ inflation (thesis 3.34; default the NMAC distance, 500 ft: with the
     thesis's 75 m threat radius a plan that skims the box passes 137 m from the intruder, an
-    NMAC; `safety.intruder_box=75` is the thesis's figure); uav_separation, between
-    UAVs (thesis safety margin 10 m); corner_angle_deg, γ of the corner-cutting margin."""
+    NMAC; `safety.intruder_box=75` is the thesis's figure) and intruder_box_vertical, its
+    vertical half-size in 3-D (default the NMAC's 100 ft: outside the box of half-sizes
+    (500, 500, 100) ft is outside the NMAC cylinder, and a cube would make the planner climb
+    five times as far as an NMAC needs); uav_separation, between UAVs (thesis safety margin
+    10 m); corner_angle_deg, γ of the corner-cutting margin."""
 
     nmac_horizontal: float = 500 * FT
     nmac_vertical: float = 100 * FT
@@ -38,16 +41,21 @@ class SafetyConfig:
     well_clear_tau: float = 35.0
     lookahead: tuple[float, float] = (10.0, 30.0)
     intruder_box: float = 500 * FT
+    intruder_box_vertical: float = 100 * FT
     uav_separation: float = 10.0
     corner_angle_deg: float = 45.0
 
     def __post_init__(self):
         for name in ("nmac_horizontal", "nmac_vertical", "well_clear_horizontal", "well_clear_vertical",
-                     "well_clear_tau", "intruder_box", "uav_separation"):
+                     "well_clear_tau", "intruder_box", "intruder_box_vertical", "uav_separation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name}: must be > 0, got {getattr(self, name)}")
         if len(self.lookahead) != 2 or any(not x > 0 for x in self.lookahead):
             raise ValueError(f"safety.lookahead: must be two positive times (s), got {self.lookahead}")
+
+    def intruder_half(self, dim: int) -> tuple[float, ...]:
+        """(d,) m: the half-sizes of an intruder's box before its 2σ inflation."""
+        return (self.intruder_box,) * 2 + (self.intruder_box_vertical,) * (dim - 2)
 
 
 @jax.tree_util.register_dataclass
