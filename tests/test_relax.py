@@ -247,3 +247,28 @@ def test_safety_first_ranks_a_plan_inside_a_box_below_one_that_misses_its_arriva
         plan, _ = R.refine(cfg, inst, starts)
         assert float(plan.states[0, 3, 0]) == pytest.approx(expected_x, abs=1e-3)
     assert float(R.box_depths(cfg, inst, plan.states[:, 1:, :2])[1][0]) == pytest.approx(10.0, abs=1e-3)
+
+
+def test_near_term_first_ranks_a_plan_clear_for_now_above_one_in_a_box_now():
+    cruising = np.zeros((1, 4, 2))  # LINE at 10 m/s: x = 10 k
+    braking = cruising.copy()
+    braking[0, 0, 0] = -10.0  # x_1 = 5.25 (see above), then 0.5 m/s
+    # an intruder's box 10 m deep about the cruising plan at step 3, another 3 m deep about
+    # the braking plan at step 1 (the cruising plan, at x_1 = 10, is 1.75 m outside it)
+    far, near = np.full((5, 2), 500.0), np.full((5, 2), 500.0)
+    far[3], near[1] = (30.0, 0.0), (5.25, 0.0)
+    p = dataclasses.replace(LINE, position_max=np.array([600.0, 600.0]), moving_boxes=(
+        verify.MovingBox(far, np.full((5, 2), 10.0)), verify.MovingBox(near, np.full((5, 2), 3.0))))
+    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
+    # alike, the braking plan is the less deep (3 m against 10 m); one step of near term
+    # weighs the cruising plan's step-3 depth e^-2 (1.35 m) and the braking plan's step 1 fully
+    for near_term, expected_x, depth in ((0.0, 6.25, 3.0), (1.0, 30.0, 10 * np.exp(-2))):
+        cfg = R.config_for(p, iterations=1, learning_rate=1e-9, arrival_offsets=(0,), safety_first=True,
+                           near_term=near_term)
+        plan, _ = R.refine(cfg, inst, R.unforce(cfg, jnp.asarray(np.stack([cruising, braking]))))
+        assert float(plan.states[0, 3, 0]) == pytest.approx(expected_x, abs=1e-3)
+        assert float(R.box_depths(cfg, inst, plan.states[:, 1:, :2], near_term)[1][0]) == pytest.approx(depth, abs=1e-3)
+    # the exact violation is the undiscounted depth whatever the rank
+    assert float(plan.violation) == pytest.approx(10.0, abs=1e-3)
+    with pytest.raises(ValueError, match="relax.near_term"):
+        R.config_for(p, near_term=-1.0)

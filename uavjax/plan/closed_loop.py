@@ -42,8 +42,9 @@ ABSENT = 1.0e4  # m beyond the airspace: where a box that did not count at a ste
 def first_config(setup: Setup):
     """The relaxation of the first plan: `planner=relax`'s with `first_restarts`, safety
     first (a plan that is late can be mended by the next re-plan, one inside a box may be an
-    NMAC)."""
-    return dataclasses.replace(scenario_config(setup), safety_first=True, restarts=setup.planner.first_restarts)
+    NMAC), the near term first (`planner.near_term` on the plan grid)."""
+    relax, pl = scenario_config(setup), setup.planner
+    return dataclasses.replace(relax, safety_first=True, restarts=pl.first_restarts, near_term=pl.near_term / relax.dt)
 
 
 def warm_config(setup: Setup):

@@ -60,7 +60,11 @@ class RelaxConfig:
     safety_first: a candidate inside a box ranks below every candidate outside, the deeper
     the worse, depth into a static box or revealed pop-up counting `STATIC_WEIGHT` times
     depth into an intruder's predicted box, whose penalty in the loss it also outweighs so
-    (a no-fly zone is certain, an intruder's box a prediction).
+    (a no-fly zone is certain, an intruder's box a prediction); near_term (plan steps): in
+    that rank, depth at plan step k counts exp(-(k-1)/near_term) of itself (0: every step
+    alike), for a loop that re-plans: its far steps will be planned again against narrower
+    boxes, and a candidate clear for now should not lose to one that is in a box now for
+    being less deep in the widest, farthest ones.
     """
 
     dim: int = 2
@@ -78,6 +82,7 @@ class RelaxConfig:
     moving_steps: int | None = None
     formation: bool = True
     safety_first: bool = False
+    near_term: float = 0.0
 
     def __post_init__(self):
         def bad(name, reason):
@@ -97,6 +102,8 @@ class RelaxConfig:
             bad("temperature", f"must be first >= last > 0, got {self.temperature}")
         if self.moving_steps is not None and not 0 <= self.moving_steps <= self.horizon:
             bad("moving_steps", f"must lie in [0, horizon = {self.horizon}], got {self.moving_steps}")
+        if not self.near_term >= 0:
+            bad("near_term", f"must be >= 0 plan steps, got {self.near_term}")
 
 
 @jax.tree_util.register_dataclass
@@ -395,12 +402,20 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
     return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
 
 
-def box_depths(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> tuple[jax.Array, jax.Array]:
+def box_depths(cfg: RelaxConfig, inst: Instance, p: jax.Array, near_term: float = 0.0
+               ) -> tuple[jax.Array, jax.Array]:
     """(C,) m each, how deep each vehicle goes into any static box or revealed pop-up, and
-    into any moving box that counts, at positions p (C, T, d) of steps 1..T; 0 outside."""
+    into any moving box that counts, at positions p (C, T, d) of steps 1..T; 0 outside.
+    near_term > 0 (steps): the depth at step k counts exp(-(k-1)/near_term) of itself."""
     static, sm, moving, mm = _slacks(cfg, inst, p)
-    return tuple(jnp.max(jnp.where(mask, -jnp.max(slack, -1), 0.0), (-2, -1), initial=0.0)
-                 for slack, mask in ((static, sm), (moving, mm)))
+
+    def deepest(slack, mask):
+        depth = jnp.max(jnp.where(mask, -jnp.max(slack, -1), 0.0), -2, initial=0.0)  # (C, steps)
+        if near_term > 0:
+            depth = depth * jnp.exp(-jnp.arange(depth.shape[-1]) / near_term)
+        return jnp.max(depth, -1, initial=0.0)
+
+    return deepest(static, sm), deepest(moving, mm)
 
 
 def box_excess(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> jax.Array:
@@ -546,11 +561,13 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
     def first(depth):
         """Safety first: any depth into a box outranks every other excess, the deeper the
         worse; a static box's or revealed pop-up's depth (..., 0) counts `STATIC_WEIGHT`
-        times an intruder box's (..., 1)."""
+        times an intruder box's (..., 1); the depths are `cfg.near_term`'s."""
         deepest = jnp.maximum(STATIC_WEIGHT * depth[..., 0], depth[..., 1])
         return jnp.where(held(deepest), 0.0, 1e9 * (1.0 + deepest)) if cfg.safety_first else 0.0
 
-    depth_of = lambda r: jnp.stack(box_depths(cfg, inst, r.states[:, 1:, : cfg.dim]), -1) * inst.active[:, None]
+    def depth_of(r):
+        return jnp.stack(box_depths(cfg, inst, r.states[:, 1:, : cfg.dim], cfg.near_term), -1) * inst.active[:, None]
+
     depth = jax.vmap(depth_of)(parts)  # (R K, C, 2)
     # per vehicle: its cheapest candidate among those that keep its own constraints
     per_vehicle = first(depth) + ranked(own) + jnp.where(parts.arrival_step < 0, 1e3, parts.arrival_step)

@@ -30,7 +30,10 @@ class PlannerConfig:
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
     and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses;
     first_restarts: the restarts of the closed loop's first plan (no previous plan to start
-    from, and a UAV committed towards a box at step 0 may be too close to turn by the next).
+    from, and a UAV committed towards a box at step 0 may be too close to turn by the next);
+    near_term s: the closed loop ranks its candidates by depth into a box, a step t s after
+    the plan's first counting exp(-t/near_term) of itself (0: every step alike; see
+    `RelaxConfig.near_term`).
     avoidable: also fly `oracle_of` this planner on every scenario, so that each NMAC is
     known avoidable (the oracle avoided it) or not (straight and relax).
     """
@@ -48,6 +51,7 @@ class PlannerConfig:
     replan_learning_rate: float = 20.0
     replan_restarts: int = 3
     first_restarts: int = 6
+    near_term: float = 10.0
     avoidable: bool = False
 
     def __post_init__(self):
@@ -74,6 +78,8 @@ class PlannerConfig:
                 bad(name, "must be > 0")
         if not self.margin >= 0:
             bad("margin", "must be >= 0")
+        if not self.near_term >= 0:
+            bad("near_term", "must be >= 0 s")
         if self.avoidable and self.name == "oracle":
             bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
 
