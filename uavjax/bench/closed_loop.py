@@ -11,8 +11,8 @@ scenarios per second. Last line: ratio=<straight NMAC rate / closed-loop NMAC ra
 the figures; avoidable: the scenarios with a closed-loop NMAC that the oracle avoided.
 
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
-        [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50] [--replan-restarts 3]
-        [--turn-window 10]
+        [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50]
+        [--replan-restarts 3] [--turn-window 10]
 """
 
 from __future__ import annotations
