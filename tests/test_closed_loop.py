@@ -125,6 +125,8 @@ def test_bad_replan_settings_name_the_field():
         PlannerConfig(replan_learning_rate=0.0)
     with pytest.raises(ValueError, match="planner.near_term: must be >= 0 s"):
         PlannerConfig(near_term=-1.0)
+    with pytest.raises(ValueError, match="planner.prediction_tolerance: must be >= 0 m"):
+        PlannerConfig(prediction_tolerance=-1.0)
 
 
 def test_avoidable_flies_the_oracle_on_the_same_encounters():

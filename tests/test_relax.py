@@ -249,6 +249,25 @@ def test_safety_first_ranks_a_plan_inside_a_box_below_one_that_misses_its_arriva
     assert float(R.box_depths(cfg, inst, plan.states[:, 1:, :2])[1][0]) == pytest.approx(10.0, abs=1e-3)
 
 
+def test_prediction_tolerance_trades_a_shallow_predicted_depth_for_arriving_but_never_a_static_one():
+    cruising = np.zeros((1, 4, 2))  # LINE at 10 m/s: x = 10 k, arrives at T
+    braking = cruising.copy()
+    braking[0, 0, 0] = -10.0  # never arrives, x_3 = 6.25 (see above)
+    centre = np.full((5, 2), 500.0)
+    centre[3] = (36.0, 0.0)  # an intruder's box 4 m deep about the cruising plan at step 3
+    p = dataclasses.replace(LINE, position_max=np.array([600.0, 600.0]),
+                            moving_boxes=(verify.MovingBox(centre, np.full((5, 2), 10.0)),))
+    static = next(x[1] for x in hand_built() if x[0] == "box")  # a static box 5 m deep about it instead
+    for problem_, tolerance, expected_x in ((p, 0.0, 6.25), (p, 3.9, 6.25), (p, 4.1, 30.0), (static, 100.0, 6.25)):
+        cfg = R.config_for(problem_, iterations=1, learning_rate=1e-9, arrival_offsets=(0,), safety_first=True,
+                           prediction_tolerance=tolerance)
+        inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(problem_))
+        plan, _ = R.refine(cfg, inst, R.unforce(cfg, jnp.asarray(np.stack([cruising, braking]))))
+        assert float(plan.states[0, 3, 0]) == pytest.approx(expected_x, abs=1e-3), (tolerance, problem_ is static)
+    with pytest.raises(ValueError, match="relax.prediction_tolerance"):
+        R.config_for(p, prediction_tolerance=-1.0)
+
+
 def test_near_term_first_ranks_a_plan_clear_for_now_above_one_in_a_box_now():
     cruising = np.zeros((1, 4, 2))  # LINE at 10 m/s: x = 10 k
     braking = cruising.copy()

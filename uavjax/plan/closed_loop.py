@@ -44,7 +44,8 @@ def first_config(setup: Setup):
     first (a plan that is late can be mended by the next re-plan, one inside a box may be an
     NMAC), the near term first (`planner.near_term` on the plan grid)."""
     relax, pl = scenario_config(setup), setup.planner
-    return dataclasses.replace(relax, safety_first=True, restarts=pl.first_restarts, near_term=pl.near_term / relax.dt)
+    return dataclasses.replace(relax, safety_first=True, restarts=pl.first_restarts, near_term=pl.near_term / relax.dt,
+                               prediction_tolerance=pl.prediction_tolerance)
 
 
 def warm_config(setup: Setup):

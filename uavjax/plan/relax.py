@@ -64,7 +64,10 @@ class RelaxConfig:
     that rank, depth at plan step k counts exp(-(k-1)/near_term) of itself (0: every step
     alike), for a loop that re-plans: its far steps will be planned again against narrower
     boxes, and a candidate clear for now should not lose to one that is in a box now for
-    being less deep in the widest, farthest ones.
+    being less deep in the widest, farthest ones; prediction_tolerance m: in that rank, a
+    depth into an intruder's predicted box (after the near-term discount) up to this counts
+    as none, so that a candidate that arrives is not traded for one that never does for a
+    few metres deep into a far, wide prediction (static boxes and pop-ups: none tolerated).
     """
 
     dim: int = 2
@@ -83,6 +86,7 @@ class RelaxConfig:
     formation: bool = True
     safety_first: bool = False
     near_term: float = 0.0
+    prediction_tolerance: float = 0.0
 
     def __post_init__(self):
         def bad(name, reason):
@@ -104,6 +108,8 @@ class RelaxConfig:
             bad("moving_steps", f"must lie in [0, horizon = {self.horizon}], got {self.moving_steps}")
         if not self.near_term >= 0:
             bad("near_term", f"must be >= 0 plan steps, got {self.near_term}")
+        if not self.prediction_tolerance >= 0:
+            bad("prediction_tolerance", f"must be >= 0 m, got {self.prediction_tolerance}")
 
 
 @jax.tree_util.register_dataclass
@@ -562,7 +568,8 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
         """Safety first: any depth into a box outranks every other excess, the deeper the
         worse; a static box's or revealed pop-up's depth (..., 0) counts `STATIC_WEIGHT`
         times an intruder box's (..., 1); the depths are `cfg.near_term`'s."""
-        deepest = jnp.maximum(STATIC_WEIGHT * depth[..., 0], depth[..., 1])
+        predicted = jnp.where(depth[..., 1] <= cfg.prediction_tolerance, 0.0, depth[..., 1])
+        deepest = jnp.maximum(STATIC_WEIGHT * depth[..., 0], predicted)
         return jnp.where(held(deepest), 0.0, 1e9 * (1.0 + deepest)) if cfg.safety_first else 0.0
 
     def depth_of(r):

@@ -33,7 +33,9 @@ class PlannerConfig:
     from, and a UAV committed towards a box at step 0 may be too close to turn by the next);
     near_term s: the closed loop ranks its candidates by depth into a box, a step t s after
     the plan's first counting exp(-t/near_term) of itself (0: every step alike; see
-    `RelaxConfig.near_term`).
+    `RelaxConfig.near_term`); prediction_tolerance m: in that rank, a depth (so discounted)
+    into an intruder's predicted box up to this counts as none (see
+    `RelaxConfig.prediction_tolerance`).
     avoidable: also fly `oracle_of` this planner on every scenario, so that each NMAC is
     known avoidable (the oracle avoided it) or not (straight and relax).
     """
@@ -52,6 +54,7 @@ class PlannerConfig:
     replan_restarts: int = 3
     first_restarts: int = 6
     near_term: float = 10.0
+    prediction_tolerance: float = 1.0
     avoidable: bool = False
 
     def __post_init__(self):
@@ -80,6 +83,8 @@ class PlannerConfig:
             bad("margin", "must be >= 0")
         if not self.near_term >= 0:
             bad("near_term", "must be >= 0 s")
+        if not self.prediction_tolerance >= 0:
+            bad("prediction_tolerance", "must be >= 0 m")
         if self.avoidable and self.name == "oracle":
             bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
 
