@@ -291,3 +291,24 @@ def test_near_term_first_ranks_a_plan_clear_for_now_above_one_in_a_box_now():
     assert float(plan.violation) == pytest.approx(10.0, abs=1e-3)
     with pytest.raises(ValueError, match="relax.near_term"):
         R.config_for(p, near_term=-1.0)
+
+
+def test_earliest_arrival_counts_the_climb_limit_and_bounds_the_fastest_flight():
+    # 3-D, 5-s plan steps: 295 m across and 95 m down to the goal window takes 2 steps at
+    # 35 m/s across but 19 s (4 steps) at 5 m/s down; 2-D (no climb): the horizontal bound
+    cfg = R.RelaxConfig(dim=3, dt=5.0, horizon=30)
+    start = jnp.array([[0.0, 0.0, 200.0, 0, 0, 0], [0.0, 0.0, 100.0, 0, 0, 0]])
+    goal = jnp.array([[300.0, 0.0, 100.0], [300.0, 0.0, 100.0]])
+    inst = type("Ends", (), {"start": start, "goal": goal})
+    lim = cfg.vehicle
+    np.testing.assert_array_equal(R.earliest_arrival(cfg, inst), [4, 2])
+    flat = type("Ends", (), {"start": start[:, [0, 1, 3, 4]], "goal": goal[:, :2]})
+    np.testing.assert_array_equal(R.earliest_arrival(dataclasses.replace(cfg, dim=2), flat), [2, 2])
+    # the guess aimed at the goal never descends faster than the limit, so it arrives no
+    # sooner than the bound says
+    forces = R.steered(cfg, start[0], goal[0], goal[0], cfg.horizon)
+    ad, bd = R.discretize(3, cfg.dt, lim.mass, lim.damping)
+    states = R.rollout(ad, bd, start[0], forces)
+    assert float(jnp.min(states[:, 5])) >= lim.vz_min - 1e-4
+    inside = jnp.all(jnp.abs(states[:, :3] - goal[0]) <= lim.goal_tolerance, -1)
+    assert int(jnp.argmax(inside)) >= int(R.earliest_arrival(cfg, inst)[0])

@@ -21,4 +21,4 @@ replan_learning_rate: 20.0  # m: a re-plan's first step (it starts from the last
 replan_restarts: 3   # the warm start + 2 fresh guesses from the current states
 first_restarts: 6    # the closed loop's first plan (no previous plan to start from)
 near_term: 10.0      # s: the closed loop ranks by depth into a box, weighted exp(-t / near_term) t s ahead
-prediction_tolerance: 1.0  # m: in that rank, so weighted depth into an intruder's predicted box up to this counts as none
+prediction_tolerance: 0.0  # m: in that rank, so weighted depth into an intruder's predicted box up to this counts as none

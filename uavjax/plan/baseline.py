@@ -28,11 +28,17 @@ def clip_force(f, limits: VehicleLimits):
 def steer(lim: VehicleLimits, dt: float, p, v, aim, goal, cruise):
     """The force (d,) N that turns velocity v at position p towards `aim` at speed
     min(cruise, sqrt(2 a d)), d the distance left to `goal` and a half the force limit over
-    the mass (so the vehicle brakes in time to hold the goal), clipped to the limits."""
+    the mass (so the vehicle brakes in time to hold the goal), slower still where the
+    climb or descent limit needs it (the direction kept), clipped to the limits."""
     brake = 0.5 * lim.f_max / lim.mass
     e = aim - p
     speed = jnp.minimum(cruise, jnp.sqrt(2 * brake * jnp.maximum(safe_norm(goal - p) - 0.25 * lim.goal_tolerance, 0.0)))
     v_want = speed * e / jnp.maximum(safe_norm(e), 1e-9)
+    if v_want.shape[-1] == 3:
+        # the default UAV climbs at 5 m/s and cruises at 35: aimed steeply at cruise speed, it would
+        # climb far past its limit
+        room = jnp.where(v_want[..., 2] > 0, lim.vz_max, -lim.vz_min)
+        v_want = v_want * jnp.minimum(1.0, room / jnp.maximum(jnp.abs(v_want[..., 2]), 1e-9))[..., None]
     return clip_force(lim.mass * (v_want - v) / dt + lim.damping * v, lim)
 
 

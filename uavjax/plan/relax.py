@@ -471,10 +471,17 @@ def _loss(cfg: RelaxConfig, inst: Instance, w: jax.Array, arrive: jax.Array, mu,
 
 
 def earliest_arrival(cfg: RelaxConfig, inst: Instance) -> jax.Array:
-    """(C,) a lower bound on each vehicle's arrival step: the straight-line distance to
-    the goal window at the speed limit."""
-    gap = jnp.sqrt(jnp.sum(jnp.square(inst.goal - inst.start[:, : cfg.dim]), -1)) - cfg.vehicle.goal_tolerance
-    return jnp.clip(jnp.ceil(gap / (cfg.vehicle.v_max * cfg.dt)), 0, cfg.horizon).astype(jnp.int32)
+    """(C,) a lower bound on each vehicle's arrival step: the horizontal distance to the
+    goal window at the speed limit or, in 3-D, the vertical one at the climb or descent
+    limit, whichever takes longer (the default UAV climbs at 5 m/s and cruises at 35: near the goal,
+    a climb left to do is what decides when it can arrive)."""
+    lim = cfg.vehicle
+    gap = inst.goal - inst.start[:, : cfg.dim]
+    steps = (jnp.sqrt(jnp.sum(jnp.square(gap[:, :2]), -1)) - lim.goal_tolerance) / (lim.v_max * cfg.dt)
+    if cfg.dim == 3:
+        rate = jnp.where(gap[:, 2] > 0, lim.vz_max, -lim.vz_min)
+        steps = jnp.maximum(steps, (jnp.abs(gap[:, 2]) - lim.goal_tolerance) / (rate * cfg.dt))
+    return jnp.clip(jnp.ceil(steps), 0, cfg.horizon).astype(jnp.int32)
 
 
 def steered(cfg: RelaxConfig, s0: jax.Array, via: jax.Array, goal: jax.Array, n_steps: int) -> jax.Array:

@@ -54,7 +54,7 @@ class PlannerConfig:
     replan_restarts: int = 3
     first_restarts: int = 6
     near_term: float = 10.0
-    prediction_tolerance: float = 1.0
+    prediction_tolerance: float = 0.0
     avoidable: bool = False
 
     def __post_init__(self):
