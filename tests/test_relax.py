@@ -306,9 +306,55 @@ def test_earliest_arrival_counts_the_climb_limit_and_bounds_the_fastest_flight()
     np.testing.assert_array_equal(R.earliest_arrival(dataclasses.replace(cfg, dim=2), flat), [2, 2])
     # the guess aimed at the goal never descends faster than the limit, so it arrives no
     # sooner than the bound says
-    forces = R.steered(cfg, start[0], goal[0], goal[0], cfg.horizon)
+    forces = R.steered(cfg, start[0], goal[0][None], goal[0], cfg.horizon)
     ad, bd = R.discretize(3, cfg.dt, lim.mass, lim.damping)
     states = R.rollout(ad, bd, start[0], forces)
     assert float(jnp.min(states[:, 5])) >= lim.vz_min - 1e-4
     inside = jnp.all(jnp.abs(states[:, :3] - goal[0]) <= lim.goal_tolerance, -1)
     assert int(jnp.argmax(inside)) >= int(R.earliest_arrival(cfg, inst)[0])
+
+
+def test_restarts_one_and_two_pass_the_boxes_in_the_way_on_either_side():
+    # vehicle 0 flies at a box 30 m ahead of its start, nearer its left edge than its
+    # right; vehicle 1's route crosses no box
+    box = ((30.0, -35.0), (90.0, 15.0))
+    p = problem([vehicle((0, 0), (10, 0), (200, 0)), vehicle((0, 150), (10, 0), (200, 150))], 30, [box],
+                position_min=np.array([-300.0, -300.0]), position_max=np.array([300.0, 300.0]))
+    cfg = R.config_for(p, restarts=4)
+    inst = jax.tree_util.tree_map(jnp.asarray, R.from_problem(p))
+    guesses = [R.initial(cfg, inst, jax.random.key(k)) for k in (0, 1)]
+    xy = [jax.vmap(lambda w: R._result(cfg, inst, w).states[..., :2])(w) for w in guesses]  # (R, C, T+1, 2)
+    lo, hi = np.asarray(inst.box_lo[0]), np.asarray(inst.box_hi[0])  # with the corner margin
+    inside = lambda q: np.any(np.all((q > lo) & (q < hi), -1))
+    path = np.asarray(xy[0])
+    assert inside(path[0, 0])  # the straight line runs through the box
+    assert not inside(path[1, 0]) and not inside(path[2, 0])
+    beside = [path[r, 0, np.argmin(np.abs(path[r, 0, :, 0] - 60.0)), 1] for r in (1, 2)]  # y where it passes
+    assert beside[0] > hi[1] and beside[1] < lo[1]  # the nearer side first, then the other
+    # the box guesses do not depend on the key, the random ones (and vehicle 1's) do
+    np.testing.assert_array_equal(guesses[0][1:3, 0], guesses[1][1:3, 0])
+    assert not np.array_equal(guesses[0][1:3, 1], guesses[1][1:3, 1])
+    assert not np.array_equal(guesses[0][3, 0], guesses[1][3, 0])
+
+
+def test_a_route_crosses_a_box_exactly_where_points_along_it_lie_inside():
+    # the slab test of the box guesses against 4,001 points along each random segment
+    rng = np.random.default_rng(0)
+    n, boxes = 200, 3
+    lo = rng.uniform(-100, 60, (n, boxes, 2))
+    hi = lo + rng.uniform(5, 60, (n, boxes, 2))
+    active = rng.uniform(size=(n, boxes)) < 0.8
+    ends = rng.uniform(-120, 120, (n, 2, 2))
+    cfg = R.RelaxConfig(dim=2)
+
+    def crosses(lo, hi, active, ends):
+        inst = type("Boxes", (), {"box_lo": lo, "box_hi": hi, "box_active": active})
+        return R._beside(cfg, inst, ends[0], ends[1])[0]
+
+    got = np.asarray(jax.vmap(crosses)(*(jnp.asarray(a) for a in (lo, hi, active, ends))))
+    t = np.linspace(0, 1, 4001)[:, None]
+    points = ends[:, None, 0] + t[None] * (ends[:, None, 1] - ends[:, None, 0])  # (n, 4001, 2)
+    inside = np.all((points[:, :, None] >= lo[:, None]) & (points[:, :, None] <= hi[:, None]), -1)
+    expected = np.any(inside & active[:, None], (1, 2))
+    assert 20 < expected.sum() < n - 20  # both kinds occur
+    np.testing.assert_array_equal(got, expected)

@@ -111,7 +111,7 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     def shifted(w, end, arrival):
         """The previous plan's w (C, T, d) r steps on, its last r steps steered from its end
         state `end` (C, 2d) to the goal, and its arrival, r steps earlier."""
-        tail = jax.vmap(lambda s0, goal: steered(warm_cfg, s0, goal, goal, r))(end, scenario.uav_goal)
+        tail = jax.vmap(lambda s0, goal: steered(warm_cfg, s0, goal[None], goal, r))(end, scenario.uav_goal)
         return jnp.concatenate([w[:, r:], unforce(warm_cfg, tail)], 1), arrival - r
 
     def replan(carry, i):

@@ -485,30 +485,36 @@ def earliest_arrival(cfg: RelaxConfig, inst: Instance) -> jax.Array:
 
 
 def steered(cfg: RelaxConfig, s0: jax.Array, via: jax.Array, goal: jax.Array, n_steps: int) -> jax.Array:
-    """Forces (n_steps, d) N of ONE vehicle from state s0 (2d,): fly at `via`, then at the
-    goal, braking in time (the `straight` planner's law)."""
+    """Forces (n_steps, d) N of ONE vehicle from state s0 (2d,): fly at each via point
+    (V, d) in turn, then at the goal, braking in time (the `straight` planner's law)."""
     lim, d = cfg.vehicle, cfg.dim
     ad, bd = discretize(d, cfg.dt, lim.mass, lim.damping)
     cruise = 0.97 * lim.v_max
+    targets = jnp.concatenate([via, goal[None]])
 
     def step(carry, _):
-        s, passed = carry
+        s, k = carry
         p = s[:d]
-        passed = passed | (jnp.sqrt(jnp.sum((via - p) ** 2)) <= cruise * cfg.dt)
+        for _ in range(via.shape[0]):  # a via point counts as passed within a step's flight of it
+            k = k + ((k < via.shape[0]) & (jnp.sqrt(jnp.sum((targets[k] - p) ** 2)) <= cruise * cfg.dt))
         # no faster than what covers the distance left in one step, (v + v')/2 dt <= d:
         # on a coarse plan grid the steering law alone overshoots the goal every step
         left = jnp.maximum(jnp.sqrt(jnp.sum((goal - p) ** 2)) - 0.5 * lim.goal_tolerance, 0.0)
         near = jnp.maximum(2 * left / cfg.dt - jnp.sqrt(jnp.sum(s[d:] ** 2)), 0.0)
-        f = steer(lim, cfg.dt, p, s[d:], jnp.where(passed, goal, via), goal, jnp.minimum(cruise, near))
-        return (ad @ s + bd @ f, passed), f
+        f = steer(lim, cfg.dt, p, s[d:], targets[k], goal, jnp.minimum(cruise, near))
+        return (ad @ s + bd @ f, k), f
 
-    return jax.lax.scan(step, (s0, jnp.bool_(False)), None, length=n_steps)[1]
+    return jax.lax.scan(step, (s0, jnp.int32(0)), None, length=n_steps)[1]
 
 
 def initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
-    """w of every restart (R, C, T, d): `steered` by a via point. Restart 0's via point
-    lies on the straight line; the others' lie off it by ±`spread` × the route length, at
-    random, so that the restarts start on different sides of the boxes in the way."""
+    """w of every restart (R, C, T, d): `steered` by via points. Restart 0 flies the
+    straight line; the others fly at a via point halfway, off the line by ±`spread` × the
+    route length at random, so that the restarts start on different sides of the boxes in
+    the way, except that for a vehicle whose straight route crosses boxes restart 1 passes
+    them on the nearer side and restart 2 on the other (`_beside`): a box near the start
+    is seldom cleared by a random via point halfway along, and the gradient cannot turn a
+    plan that runs through a box's middle to either side of it."""
     d = cfg.dim
     route = inst.goal - inst.start[:, :d]
     length = jnp.sqrt(jnp.sum(route[:, :2] ** 2, -1, keepdims=True) + 1e-9)
@@ -516,9 +522,45 @@ def initial(cfg: RelaxConfig, inst: Instance, key) -> jax.Array:
     offset = cfg.spread * jax.random.uniform(key, (cfg.restarts, route.shape[0], 1), minval=-1.0, maxval=1.0)
     offset = offset.at[0].set(0.0)
     via = inst.start[None, :, :d] + 0.5 * route[None] + offset * length[None] * lateral[None]  # (R, C, d)
+    via = jnp.repeat(via[:, :, None], 2, axis=2)  # (R, C, 2, d): both at the one via point
+    crosses, sides = jax.vmap(lambda s, g: _beside(cfg, inst, s, g))(inst.start[:, :d], inst.goal)  # (C,), (2, C, 2, d)
+    n = min(2, cfg.restarts - 1)
+    via = via.at[1 : 1 + n].set(jnp.where(crosses[None, :, None, None], jnp.moveaxis(sides, 1, 0)[:n], via[1 : 1 + n]))
     fly = lambda s0, v, goal: steered(cfg, s0, v, goal, cfg.horizon)
     forces = jax.vmap(lambda v: jax.vmap(fly)(inst.start, v, inst.goal))(via)
     return unforce(cfg, forces)
+
+
+def _beside(cfg: RelaxConfig, inst: Instance, start: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Whether ONE vehicle's straight route start -> goal (d,) m crosses any active box
+    horizontally, and the via points (2 sides, 2, d) m of a route that passes every box it
+    crosses (as one obstacle: boxes touch or overlap) on the nearer side, then of one on
+    the farther side: across the route a tenth of the route length beyond the boxes'
+    farthest extent, where the first of them begins along the route and where the last
+    ends, at the route's height."""
+    d = cfg.dim
+    route = goal - start
+    length = jnp.sqrt(jnp.sum(route[:2] ** 2) + 1e-9)
+    lo, hi = inst.box_lo[:, :2], inst.box_hi[:, :2]  # (B, 2), with the corner margin
+    # the slab test: the segment's parameter range inside each box, per axis
+    safe = jnp.where(jnp.abs(route[:2]) < 1e-9, 1e-9, route[:2])
+    t1, t2 = (lo - start[:2]) / safe, (hi - start[:2]) / safe
+    enter, leave = jnp.max(jnp.minimum(t1, t2), -1), jnp.min(jnp.maximum(t1, t2), -1)
+    crosses = inst.box_active & (enter <= leave) & (leave >= 0) & (enter <= 1)
+    centre, half = (lo + hi) / 2 - start[:2], (hi - lo) / 2
+    along_unit, across = route[:2] / length, jnp.array([-route[1], route[0]]) / length
+    offset, reach = centre @ across, half @ jnp.abs(across)  # (B,) m across the route
+    left = jnp.max(jnp.where(crosses, offset + reach, -jnp.inf), initial=-jnp.inf) + 0.1 * length
+    right = jnp.min(jnp.where(crosses, offset - reach, jnp.inf), initial=jnp.inf) - 0.1 * length
+    middle, extent = centre @ along_unit, half @ jnp.abs(along_unit)  # (B,) m along the route
+    first = jnp.clip(jnp.min(jnp.where(crosses, middle - extent, jnp.inf), initial=jnp.inf), 0.0, length)
+    last = jnp.clip(jnp.max(jnp.where(crosses, middle + extent, -jnp.inf), initial=-jnp.inf), 0.0, length)
+    along = jnp.stack([first, last]) / length  # (2,) fractions of the route
+    sideways = jnp.stack([left, right])
+    sideways = jnp.where(jnp.any(crosses), jnp.where(-right < left, sideways[::-1], sideways), 0.0)  # nearer first
+    xy = start[:2] + along[None, :, None] * route[:2] + sideways[:, None, None] * across  # (2, 2, 2)
+    z = jnp.broadcast_to((start[2:] + along[:, None] * route[2:])[None], (2, 2, d - 2))
+    return jnp.any(crosses), jnp.concatenate([xy, z], -1)
 
 
 def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
