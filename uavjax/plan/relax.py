@@ -557,6 +557,8 @@ def _beside(cfg: RelaxConfig, inst: Instance, start: jax.Array, goal: jax.Array)
     last = jnp.clip(jnp.max(jnp.where(crosses, middle + extent, -jnp.inf), initial=-jnp.inf), 0.0, length)
     along = jnp.stack([first, last]) / length  # (2,) fractions of the route
     sideways = jnp.stack([left, right])
+    # 0, not ±inf, where nothing is crossed: `initial` discards these via points then, but
+    # their gradient would still be 0·inf = NaN through the via point's position
     sideways = jnp.where(jnp.any(crosses), jnp.where(-right < left, sideways[::-1], sideways), 0.0)  # nearer first
     xy = start[:2] + along[None, :, None] * route[:2] + sideways[:, None, None] * across  # (2, 2, 2)
     z = jnp.broadcast_to((start[2:] + along[:, None] * route[2:])[None], (2, 2, d - 2))
