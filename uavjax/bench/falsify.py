@@ -7,7 +7,11 @@ the gradient search takes up to `--iterations` steps on each. A failure is a con
 NMAC (the ordinary pipeline's), each in a different context scenario. Compile time is
 reported, not counted in the budget. Last line: ratio=<gradient failures per minute ÷
 Monte Carlo's>, the counts, the highest log-prior among each side's failures (that of the
-intruder in the closest approach) and the budget.
+intruder in the closest approach), the budget, each side's failures per evaluation and the
+ceiling: the ratio were every evaluation of the gradient search a failure (its evaluations
+per minute ÷ Monte Carlo's failures per minute). Failures are distinct encounters, so one
+evaluation finds at most one: no search that confirms each candidate with the planner in
+the loop beats Monte Carlo by more than that.
 
     python -m uavjax.bench.falsify [--budget 120] [--starts 32] [--iterations 3]
         [--step polyak|adam] [--learning-rate R] [--aim-steps 3] [--likelihood-weight 0]
@@ -60,16 +64,18 @@ def main(argv=None):
             n = len(found.get("index", ()))
             per_min = n / (res["elapsed_s"] / 60)
             best = float(np.max(found["log_prior"])) if n else float("nan")
-            out[method] = (n, per_min, best)
+            out[method] = (n, per_min, best, res["evaluations"] / (res["elapsed_s"] / 60), n / res["evaluations"])
             print(f"{method}: failures={n} per_min={per_min:.2f} evaluations={res['evaluations']} "
                   f"rounds={res['rounds']} elapsed_s={res['elapsed_s']:.1f} compile_s={res['compile_s']:.1f} "
                   f"closest={min(res['history']['closest']):.4f} best_logprior={best:.2f}")
     if args.no_monte_carlo:
         return
-    (n_g, rate_g, best_g), (n_mc, rate_mc, best_mc) = out["gradient"], out["monte_carlo"]
+    (n_g, rate_g, best_g, evals_g, yield_g), (n_mc, rate_mc, best_mc, _, yield_mc) = out["gradient"], out["monte_carlo"]
     ratio = rate_g / rate_mc if rate_mc > 0 else float("inf")
+    ceiling = evals_g / rate_mc if rate_mc > 0 else float("inf")
     print(f"ratio={ratio:.3f} failures={n_g} mc_failures={n_mc} best_logprior={best_g:.2f} "
-          f"mc_best_logprior={best_mc:.2f} budget_s={args.budget:g}")
+          f"mc_best_logprior={best_mc:.2f} budget_s={args.budget:g} per_eval={yield_g:.4f} mc_per_eval={yield_mc:.4f} "
+          f"ceiling={ceiling:.2f}")
 
 
 if __name__ == "__main__":
