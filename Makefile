@@ -1,6 +1,7 @@
 # The two commands of the README. Each creates its own virtual environment in .venv;
 # `test` also installs the optional extras (Ray, the Ray and Slurm launchers, BlueSky)
-# so that their tests run.
+# so that their tests run, and runs the test files on every core (pytest-xdist; a file's
+# tests share one worker: tests/conftest.py).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -23,7 +24,7 @@ run: $(VENV)/.installed
 	$(BIN)/uavjax eval $(ARGS)
 
 test: $(VENV)/.installed-test
-	$(BIN)/pytest
+	$(BIN)/pytest -n auto --dist loadgroup
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.tracking

@@ -4,6 +4,8 @@ import tempfile
 # Tests run small shapes, where XLA's compile time, not the compiled code's speed, is the
 # cost: with LLVM's optimisations off compiles take about a third (the benchmarks, run on
 # their own, keep them). Set before jax starts its backend; subprocesses inherit it.
+# (XLA's older fusion emitters, --xla_cpu_use_fusion_emitters=false, compile the closed
+# loop ~30 % faster but round differently from what users run: not used.)
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
@@ -17,6 +19,16 @@ _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(pre
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 
 import pytest
+
+# `make test` runs the files on every core (pytest-xdist, --dist loadgroup): a file's
+# tests stay in one worker, so a module fixture is computed once; files that share a
+# session fixture are one group.
+SHARED = {"test_convert": "test_relax"}  # relax_run
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(SHARED.get(item.path.stem, item.path.stem)))
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -76,23 +75,36 @@ def test_every_backend_gives_the_verdicts_of_certify(bundles, tmp_path):
     assert s["verdicts"]["certified"] == reference.count("certified")
 
 
-def certify_batch(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "uavjax", "certify-batch", *args, "--quiet"],
+def certify_batch(*args, code="import runpy; runpy.run_module('uavjax', run_name='__main__')", **kw):
+    return subprocess.Popen([sys.executable, "-c", code, "certify-batch", *args, "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
 
 
+# kill -9 of the parent and its workers as soon as the parent hears of the first finished
+# plan, whatever the machine's speed (the batch runs in a session of its own)
+KILLED_AFTER_THE_FIRST = """
+import os, runpy, signal
+import uavjax.app.certified as certified
+certify_bundles = certified.certify_bundles
+def killed_after_the_first(*a, **k):
+    def progress(counts):
+        if sum(counts.values()):
+            os.killpg(os.getpgid(0), signal.SIGKILL)
+    return certify_bundles(*a[:5], progress, *a[6:], **k)
+certified.certify_bundles = killed_after_the_first
+runpy.run_module('uavjax', run_name='__main__')
+"""
+
+
 def test_a_batch_killed_half_way_resumes_without_certifying_twice(tmp_path):
-    # cold SCIP on 3-UAV crossings: about a second a plan, so the kill lands mid-batch
     for seed in range(8):
         p = crossing(seed, n_vehicles=3, horizon=16, n_boxes=3)
         verify.save_bundle(tmp_path / f"c{seed}.bundle.json", p, cruise(p))
     args = [str(tmp_path), "--path", "cold", "--workers", "2", "--time-limit", "30"]
-    proc = certify_batch(*args)
     results = lambda: sorted(tmp_path.glob("*.result.json"))
-    while not results() and proc.poll() is None:
-        time.sleep(0.01)
-    os.killpg(proc.pid, signal.SIGKILL)  # the parent and its workers, kill -9
-    proc.wait()
+    proc = certify_batch(*args, code=KILLED_AFTER_THE_FIRST)
+    proc.communicate(timeout=300)
+    assert proc.returncode == -signal.SIGKILL
     finished = {p: p.stat().st_mtime_ns for p in results()}
     assert 0 < len(finished) < 8
     again = certify_batch(*args)

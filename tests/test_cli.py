@@ -71,12 +71,23 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
         ("scenario.placement=there", "scenario.placement: must be one of ('in_place', 'transplant')"),
     ],
 )
-def test_bad_input_is_one_line_of_error_and_exit_2(tmp_path, override, message):
-    proc = uavjax_eval(override, cwd=tmp_path)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], proc.stderr
-    assert "Traceback" not in proc.stderr
+def test_bad_input_is_one_line_of_error_and_exit_2(override, message, capsys):
+    # in this process: `uavjax eval` checks its config before Hydra runs the job (the
+    # whole command, as a process, in the next test)
+    from uavjax.app.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", override])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], err
+
+
+def test_bad_input_of_the_command_is_one_line_and_no_traceback(tmp_path):
+    proc = uavjax_eval("scenario.vehicle.v_max=-3", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == "uavjax eval: error: scenario.vehicle.v_max: must be > 0, got -3.0", proc.stderr
 
 
 ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,track,vertical_rate\n"
@@ -84,12 +95,16 @@ ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,tra
 
 
 @pytest.mark.parametrize("text", ["", "timestamp,icao24\n1,abc\n", ONE_SHORT_TRACK])
-def test_unusable_recording_is_one_line_of_error(tmp_path, text):
+def test_unusable_recording_is_one_line_of_error(tmp_path, text, capsys):
+    from uavjax.app.cli import main
+
     path = tmp_path / "rec.csv"
     path.write_text(text)
-    proc = uavjax_eval("scenario=replay", f"scenario.recording={path}", cwd=tmp_path)
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    assert str(path) in proc.stderr
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", "scenario=replay", f"scenario.recording={path}"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert str(path) in err
 
 
 def test_multirun_sweeps(tmp_path):
@@ -175,28 +190,29 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path):
 
 def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import glob
-    import signal
-    import time
 
-    # SMALL's chunk and horizon: the compile is SMALL's, loaded from the session's cache. A
-    # chunk takes milliseconds: 128 of them leave the interrupt time to land mid-run.
-    n = 2048
+    # SMALL's chunk and horizon: the compile is SMALL's, loaded from the session's cache.
+    n = 256
     args = ["eval", "planner=straight", f"n_scenarios={n}", "chunk_size=16", "scenario.horizon=40", "progress=false",
             "plot=false", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    # a shell that starts the suite in the background hands it SIGINT ignored, and Python
-    # then never raises KeyboardInterrupt: the run installs Ctrl-C's handler itself
-    with_ctrl_c = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    # Ctrl-C lands right after the second chunk is saved, whatever the machine's speed: the
+    # run's own chunk writer sends it. A shell that starts the suite in the background hands
+    # it SIGINT ignored, so the default handler is put back first.
+    with_ctrl_c = ("import os, runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+                   "import uavjax.app.eval_job as job\n"
+                   "write, saved = job.write_atomic, []\n"
+                   "def write_then_interrupt(path, *a, **k):\n"
+                   "    write(path, *a, **k)\n"
+                   "    saved.append('chunk-' in str(path))\n"
+                   "    if sum(saved) == 2: os.kill(os.getpid(), signal.SIGINT)\n"
+                   "job.write_atomic = write_then_interrupt\n"
                    "runpy.run_module('uavjax', run_name='__main__')")
-    proc = subprocess.Popen([sys.executable, "-c", with_ctrl_c, *args], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz"))) < 2 and time.time() < deadline:
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    proc = subprocess.run([sys.executable, "-c", with_ctrl_c, *args], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
     saved = len(glob.glob(str(tmp_path / "run/chunks/chunk-*.npz")))
-    assert 2 <= saved < n // 16 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(err.split())
+    assert saved == 2 and proc.returncode == 130 and "rerun with hydra.run.dir=" in " ".join(proc.stderr.split()), \
+        proc.stderr
     again = subprocess.run([sys.executable, "-m", "uavjax", *args], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr

@@ -73,6 +73,7 @@ def test_vertical_separation_decides_nmac_but_not_well_clear():
     m, _ = metrics(*encounter([uav], [above, high]))
     assert int(m.nmac) == 0 and int(m.well_clear_loss) == 1
     np.testing.assert_allclose(m.min_vertical[0], [200 * FT, 500 * FT], rtol=1e-9)
+    assert m.well_clear_lost[0, :2].tolist() == [True, False] and not m.well_clear_lost[1:].any()
 
 
 def test_well_clear_onset_follows_modified_tau():
@@ -119,6 +120,10 @@ def test_separations_boxes_arrival_path_and_fuel_against_numpy():
     rel = uavs[:, None, :, :3] - intruders[None, :, :, :3]
     np.testing.assert_allclose(m.min_horizontal, np.linalg.norm(rel[..., :2], axis=-1).min(-1), rtol=1e-9)
     np.testing.assert_allclose(m.min_vertical, np.abs(rel[..., 2]).min(-1), rtol=1e-9)
+    h, v = np.linalg.norm(rel[..., :2], axis=-1), np.abs(rel[..., 2])  # (C, I, T+1)
+    at = np.argmin(np.maximum(h / (500 * FT), v / (100 * FT)), -1)[..., None]  # nearest the NMAC cylinder
+    np.testing.assert_allclose(m.closest_horizontal, np.take_along_axis(h, at, -1)[..., 0], rtol=1e-9)
+    np.testing.assert_allclose(m.closest_vertical, np.take_along_axis(v, at, -1)[..., 0], rtol=1e-9)
     uu = np.linalg.norm(uavs[0, :, :2] - uavs[1, :, :2], axis=-1).min()
     np.testing.assert_allclose(m.min_horizontal_uav, [[np.inf, uu], [uu, np.inf]], rtol=1e-9)
 

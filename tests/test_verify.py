@@ -322,12 +322,14 @@ def test_goal_out_of_reach_is_infeasible_with_a_reason():
     assert cert.verdict == "infeasible" and cert.exit_code == 1 and "reach" in cert.reason
 
 
-def test_time_limit_is_undecided_with_both_bounds():
+def test_limits_that_strike_first_are_undecided_with_both_bounds():
     p = crossing(0)
     sol = verify.solve(verify.build(p), verify.Limits(gap=0.0))
-    plan, _ = verify.repair(p, sol.plan)
-    cert = verify.certify(p, plan, verify.Limits(time_limit=4.0, gap=0.0, decompose=False))  # coupled: ~20 s to solve
-    assert cert.verdict == "undecided" and cert.exit_code == 2
+    plan, _ = verify.repair(p, sol.plan)  # within 2e-6 of the optimum: not suboptimal at gap 1e-4
+    # coupled, SCIP's root node leaves a gap of ~14 %: stopped there, whatever the machine's speed
+    cert = verify.certify(p, plan, verify.Limits(node_limit=1, gap=1e-4, decompose=False))
+    assert cert.verdict == "undecided" and cert.exit_code == 2 and cert.solution.status == "node_limit"
+    assert cert.gap > 1e-4
     assert cert.bound is not None and cert.bound <= float(cert.cost)
     assert cert.solution.objective is not None
 

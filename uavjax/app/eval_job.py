@@ -166,8 +166,9 @@ def run(cfg) -> dict:
                             cfg.plot_scenarios, cfg.resume, certification(cfg.verify))
 
 
-CHUNK_FORMAT = 4  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written;
-# 4: the metric `popup_warning`)
+CHUNK_FORMAT = 5  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written;
+# 4: the metric `popup_warning`; 5: the metrics `closest_horizontal`,
+# `closest_vertical`, `well_clear_lost`)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Figures: a few scenarios seen from above, and the distribution of minimum separation;
+"""Figures: a few scenarios seen from above, and every pair's separation at its closest;
 the certified plans; the failures `uavjax falsify` found."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import numpy as np
 
 def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     """Top views of the kept scenarios (UAV paths, true intruder tracks, no-fly boxes,
-    pop-ups) and a histogram of each scenario's minimum horizontal separation."""
+    pop-ups) and every UAV-intruder pair's horizontal against vertical separation at the
+    step it came nearest the NMAC cylinder, NMACs and losses of well clear marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,20 +25,11 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     axes = axes.ravel()
     for i in range(n_keep):
         _top_view(axes[i], {k[2:]: v[i] for k, v in sample.items() if k.startswith("s_")}, sample["f_states"][i],
-                  setup.scenario.airspace)
-        axes[i].set_title(f"scenario {sample['s_index'][i]} (blue: UAVs, red: intruders)", fontsize=9)
-    ax = axes[n_keep]
-    minimum = np.min(results["m_min_horizontal"], axis=(1, 2), initial=np.inf)
-    minimum = minimum[np.isfinite(minimum)]
-    if minimum.size:
-        bins = np.logspace(np.log10(max(minimum.min(), 1.0)), np.log10(minimum.max() + 1), 40)
-        ax.hist(minimum, bins=bins, color="tab:blue")
-        ax.set_xscale("log")
-    ax.axvline(setup.safety.nmac_horizontal, color="tab:red", ls="--", label="NMAC 500 ft")
-    ax.axvline(setup.safety.well_clear_horizontal, color="tab:orange", ls="--", label="well clear 4,000 ft")
-    ax.set_xlabel("minimum horizontal separation UAV-intruder per scenario (m)")
-    ax.set_ylabel("scenarios")
-    ax.legend(fontsize=8)
+                  setup.scenario.airspace, setup.scenario.dt)
+        axes[i].set_title(f"scenario {sample['s_index'][i]}", fontsize=9)
+    if n_keep:
+        axes[0].legend(handles=_top_view_legend(), fontsize=7, loc="upper left", framealpha=0.8)
+    _separation_panel(axes[n_keep], results, setup.safety, setup.scenario.dim)
     for ax in axes[n_panels:]:
         ax.axis("off")
     fig.tight_layout()
@@ -45,9 +37,48 @@ def eval_figure(path: Path, sample: dict, results: dict, setup) -> None:
     plt.close(fig)
 
 
-def _top_view(ax, s: dict, states, airspace) -> None:
+def _separation_panel(ax, results: dict, safety, dim: int) -> None:
+    """Per UAV-intruder pair: (horizontal, vertical) separation at the pair's step nearest
+    the NMAC cylinder (`Metrics.closest_horizontal`), on symlog axes that show 0, the
+    cylinder drawn; NMAC pairs red, pairs that lost well clear (it has a time term, so it is
+    a mark per pair, not a region) orange."""
+    from matplotlib.patches import Rectangle
+
+    h, v = results["m_closest_horizontal"].ravel(), results["m_closest_vertical"].ravel()
+    lost = results["m_well_clear_lost"].ravel()
+    ok = np.isfinite(h)
+    h, v, lost = h[ok], v[ok], lost[ok]
+    nmac = (h < safety.nmac_horizontal) & (v < safety.nmac_vertical)
+    ax.add_patch(Rectangle((0, 0), safety.nmac_horizontal, safety.nmac_vertical, color="tab:red", alpha=0.12, lw=0))
+    ax.plot([0, safety.nmac_horizontal, safety.nmac_horizontal], [safety.nmac_vertical] * 2 + [0], color="tab:red",
+            lw=1, label="NMAC cylinder (500 ft, 100 ft)")
+    for mask, colour, label in ((~lost & ~nmac, "tab:blue", "well clear"), (lost & ~nmac, "tab:orange",
+                                 "lost well clear"), (nmac, "tab:red", "NMAC")):
+        ax.plot(h[mask], v[mask], ".", ms=3, color=colour, alpha=0.6, label=f"{label} ({mask.sum()} pairs)")
+    ax.set_xscale("symlog", linthresh=10.0)
+    ax.set_yscale("symlog", linthresh=10.0)
+    ax.set_xlim(left=0, right=max(h.max(initial=0.0), safety.well_clear_horizontal) * 1.5)
+    ax.set_ylim(bottom=0, top=max(v.max(initial=0.0), safety.well_clear_vertical) * 1.5)
+    ax.set_xlabel("horizontal separation (m, symlog)")
+    ax.set_ylabel("vertical separation (m, symlog)" + ("" if dim == 3 else ": 0 in 2-D"))
+    ax.set_title("each UAV-intruder pair at its closest to the NMAC cylinder", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
+
+
+def _top_view_legend():
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    return [Line2D([], [], color="tab:blue", marker="o", ms=4, label="UAV: start and flown path"),
+            Line2D([], [], color="tab:blue", marker="x", ls="", label="UAV goal"),
+            Line2D([], [], color="tab:red", marker="o", ms=3, label="intruder: start and true track"),
+            Patch(color="0.6", alpha=0.6, label="no-fly box"),
+            Patch(fill=False, ls="--", edgecolor="tab:orange", label="pop-up (revealed at t s)")]
+
+
+def _top_view(ax, s: dict, states, airspace, dt: float = 1.0) -> None:
     """ONE scenario from above: static boxes (grey), pop-ups (dashed, with their reveal
-    step), the true intruder tracks (red), the UAVs' flown paths (blue) and goals (x).
+    time), the true intruder tracks (red), the UAVs' flown paths (blue) and goals (x).
     s: the Scenario's fields (numpy, no batch axis); states: (C, T+1, 2d) the flight."""
     from matplotlib.patches import Rectangle
 
@@ -58,7 +89,7 @@ def _top_view(ax, s: dict, states, airspace) -> None:
     for lo, hi, on, t in zip(s["popup_lo"], s["popup_hi"], s["popup_active"], s["popup_reveal"]):
         if on:
             ax.add_patch(Rectangle(lo[:2], *(hi[:2] - lo[:2]), fill=False, ls="--", color="tab:orange"))
-            ax.annotate(f"t={t}", lo[:2], color="tab:orange", fontsize=7)
+            ax.annotate(f"t={t * dt:g} s", lo[:2], color="tab:orange", fontsize=7)
     for j, on in enumerate(s["intruder_active"]):
         if on:
             track = s["intruder"][:, j, :2]
@@ -92,7 +123,8 @@ def falsify_figure(path: Path, setup, rows: list[dict], results: dict, n_worst: 
     axes = axes.ravel()
     d = setup.scenario.dim
     for ax, r in zip(axes, worst):
-        _top_view(ax, {k[2:]: v for k, v in r.items() if k.startswith("s_")}, r["f_states"], setup.scenario.airspace)
+        _top_view(ax, {k[2:]: v for k, v in r.items() if k.startswith("s_")}, r["f_states"], setup.scenario.airspace,
+                  setup.scenario.dt)
         t, c, i = int(r["at_step"]), int(r["uav"]), int(r["intruder"])
         ax.plot(*r["f_states"][c, t, :2], "*", color="k", ms=10)
         ax.plot(*r["s_intruder"][t, i, :2], "*", color="tab:red", ms=10)

@@ -64,7 +64,11 @@ class Metrics:
     """Per-scenario results (leading batch axes `...`); +inf where a pair does not exist.
 
     min_horizontal / min_vertical: (..., C, I) m, closest horizontal / vertical distance
-    from each UAV to each intruder over the flight; min_horizontal_uav / min_vertical_uav:
+    from each UAV to each intruder over the flight (each at its own step);
+    closest_horizontal / closest_vertical: (..., C, I) m, the pair's horizontal and
+    vertical distance at the SAME step, the one where it comes nearest the NMAC cylinder
+    in the cylinder's units, max(h / 500 ft, v / 100 ft) (< 1 at an NMAC); well_clear_lost:
+    (..., C, I) bool, the pair lost well clear at some step; min_horizontal_uav / min_vertical_uav:
     (..., C, C) m between UAVs; box_distance: (..., C, B) m smallest signed distance to
     each static box (< 0: inside); popup_distance: (..., C, P) m, the same after reveal;
     popup_warning: (..., C, P) m, each UAV's signed distance to each pop-up at its reveal
@@ -85,6 +89,9 @@ class Metrics:
 
     min_horizontal: jax.Array
     min_vertical: jax.Array
+    closest_horizontal: jax.Array
+    closest_vertical: jax.Array
+    well_clear_lost: jax.Array
     min_horizontal_uav: jax.Array
     min_vertical_uav: jax.Array
     box_distance: jax.Array
@@ -122,16 +129,19 @@ def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
 def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p_u, v_u):
     """The closest approaches over the flight, squared horizontal and vertical (C, I) to
     intruders and (C, C) between UAVs, signed distances (C, B) to boxes and (C, P) to
-    revealed pop-ups, and the NMAC and well-clear-loss event counts. p_u, v_u: (T+1, C, d)."""
+    revealed pop-ups; each pair's squared horizontal and vertical distance (C, I) at its
+    step nearest the NMAC cylinder, and whether it ever lost well clear (C, I); the NMAC
+    and well-clear-loss event counts. p_u, v_u: (T+1, C, d)."""
     dim, inf = cfg.dim, jnp.inf
     p_i, v_i = scenario.intruder[..., :dim], scenario.intruder[..., dim:]  # (T+1, I, d)
     pair = scenario.uav_active[:, None] & scenario.intruder_active[None, :]  # (C, I)
 
     def separations(pu, vu, pi, vi, t):
-        """At one step: the distances above and the NMAC and WCV flags (C, I)."""
+        """At one step: the distances above, the squared cylinder distance and the NMAC and WCV flags (C, I)."""
         rel, rel_v = pu[:, None] - pi[None], vu[:, None] - vi[None]
         horiz2 = jnp.sum(rel[..., :2] ** 2, -1)  # squared: the root is taken once, of the minimum
         vert = jnp.abs(rel[..., 2]) if dim == 3 else jnp.zeros_like(horiz2)
+        cyl2 = jnp.maximum(horiz2 / safety.nmac_horizontal**2, vert**2 / safety.nmac_vertical**2)
         nmac = (horiz2 < safety.nmac_horizontal**2) & (vert < safety.nmac_vertical) & pair
         wcv = well_clear_violation(rel[..., :2], rel_v[..., :2], vert, safety) & pair
         rel_uu = pu[:, None] - pu[None]
@@ -140,24 +150,27 @@ def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p
         box = signed_box_distance(pu[:, None], scenario.box_lo, scenario.box_hi)
         pop = signed_box_distance(pu[:, None], scenario.popup_lo, scenario.popup_hi)
         pop = jnp.where(t >= scenario.popup_reveal[None], pop, inf)
-        return (horiz2, vert, h2_uu, v_uu, box, pop), nmac, wcv
+        return (horiz2, vert, h2_uu, v_uu, box, pop), (cyl2, horiz2, vert), nmac, wcv
 
     # One scan over time keeps the (C, I) pair quantities of a step in registers instead
     # of materialising (T+1, C, I) arrays once per statistic.
     def step(carry, inputs):
-        lowest, nmac_before, wcv_before, n_nmac, n_wcv = carry
-        now, nmac, wcv = separations(*inputs)
+        lowest, closest, nmac_before, wcv_before, lost, n_nmac, n_wcv = carry
+        now, at, nmac, wcv = separations(*inputs)
         lowest = jax.tree_util.tree_map(jnp.minimum, lowest, now)
+        nearer = at[0] < closest[0]
+        closest = jax.tree_util.tree_map(lambda new, old: jnp.where(nearer, new, old), at, closest)
         n_nmac = n_nmac + jnp.sum(nmac & ~nmac_before)  # events: entries into the condition
         n_wcv = n_wcv + jnp.sum(wcv & ~wcv_before)
-        return (lowest, nmac, wcv, n_nmac, n_wcv), None
+        return (lowest, closest, nmac, wcv, lost | wcv, n_nmac, n_wcv), None
 
     steps = jnp.arange(p_u.shape[0])
-    shapes, flag, _ = jax.eval_shape(separations, p_u[0], v_u[0], p_i[0], v_i[0], 0)
-    start = (jax.tree_util.tree_map(lambda s: jnp.full(s.shape, inf, s.dtype), shapes),
-             jnp.zeros(flag.shape, bool), jnp.zeros(flag.shape, bool), 0, 0)
-    (lowest, _, _, n_nmac, n_wcv), _ = jax.lax.scan(step, start, (p_u, v_u, p_i, v_i, steps))
-    return lowest, n_nmac, n_wcv
+    shapes, at, flag, _ = jax.eval_shape(separations, p_u[0], v_u[0], p_i[0], v_i[0], 0)
+    full = lambda s: jnp.full(s.shape, inf, s.dtype)
+    no = jnp.zeros(flag.shape, bool)
+    start = (jax.tree_util.tree_map(full, shapes), jax.tree_util.tree_map(full, at), no, no, no, 0, 0)
+    (lowest, (_, h2_at, v_at), _, _, lost, n_nmac, n_wcv), _ = jax.lax.scan(step, start, (p_u, v_u, p_i, v_i, steps))
+    return lowest, (h2_at, v_at, lost), n_nmac, n_wcv
 
 
 def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports: Reports, truth_at,
@@ -213,7 +226,8 @@ def evaluate(
     C = p_u.shape[1]
     uu = scenario.uav_active[:, None] & scenario.uav_active[None, :] & ~jnp.eye(C, dtype=bool)
 
-    (horiz2, vert, h2_uu, v_uu, box, pop), n_nmac, n_wcv = _encounters(cfg, safety, scenario, p_u, v_u)
+    (horiz2, vert, h2_uu, v_uu, box, pop), (h2_at, v_at, lost), n_nmac, n_wcv = _encounters(
+        cfg, safety, scenario, p_u, v_u)
     horiz, h_uu = jnp.sqrt(horiz2), jnp.sqrt(h2_uu)
     box = jnp.where(scenario.uav_active[:, None] & scenario.box_active[None], box, inf)
     pop = jnp.where(scenario.uav_active[:, None] & scenario.popup_active[None], pop, inf)
@@ -237,6 +251,9 @@ def evaluate(
     return Metrics(
         min_horizontal=jnp.where(pair, horiz, inf),
         min_vertical=jnp.where(pair, vert, inf),
+        closest_horizontal=jnp.where(pair, jnp.sqrt(h2_at), inf),
+        closest_vertical=jnp.where(pair, v_at, inf),
+        well_clear_lost=lost & pair,
         min_horizontal_uav=jnp.where(uu, h_uu, inf),
         min_vertical_uav=jnp.where(uu, v_uu, inf),
         box_distance=box,
