@@ -149,7 +149,7 @@ def study_eval(*args, cwd):
 
 
 @pytest.mark.parametrize("case", ["in_obstacle", "walled_off", "not_a_map"])
-def test_bad_maps_are_one_line_and_exit_3(tmp_path, case):
+def test_bad_maps_are_one_line_and_exit_3(tmp_path, case, capsys, monkeypatch):
     free = np.ones((6, 8), bool)
     start, goal = (0, 0), (5, 7)
     if case == "in_obstacle":
@@ -161,10 +161,15 @@ def test_bad_maps_are_one_line_and_exit_3(tmp_path, case):
     write_scen(str(path) + ".scen", "m.map", free, [(start, goal, 1.0)])
     if case == "not_a_map":
         path.write_text("hello\n")
-    proc = study_eval(f"ch2.maps=[{path}]", "ch2.sizes=[800]", "ch2.layouts=[]", cwd=tmp_path)
-    assert proc.returncode == 3, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr and str(path) in lines[0], proc.stderr
+    from uavjax.app.cli import main
+
+    monkeypatch.chdir(tmp_path)  # in this process: the map is read before anything compiles
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", "+experiment=ch2", f"ch2.maps=[{path}]", "ch2.sizes=[800]", "ch2.layouts=[]"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 3, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0], err
 
 
 def test_the_study_writes_its_tables_and_figures_and_resumes(tmp_path):

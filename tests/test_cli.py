@@ -171,7 +171,7 @@ def test_multirun_on_a_local_ray(tmp_path):
     assert [s["seed"] for s in summaries] == [0, 1] and all(s["n_scenarios"] == 40 for s in summaries)
 
 
-def test_validate_names_the_bad_field_and_exits_3(tmp_path):
+def test_validate_names_the_bad_field_and_exits_3(tmp_path, capsys, monkeypatch):
     from test_problem import base_problem
 
     good = base_problem()
@@ -179,8 +179,8 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path):
     bad["vehicles"][0]["initial_state"] = [0.0, 0.0, 50.0, 20.0, 0.0, 0.0]  # inside the no-fly box
     for name, data in (("good.json", good), ("bad.json", bad)):
         (tmp_path / name).write_text(json.dumps(data))
-    run = lambda *a: subprocess.run([sys.executable, "-m", "uavjax", "validate", *a], cwd=tmp_path,
-                                    capture_output=True, text=True)
+    monkeypatch.chdir(tmp_path)
+    run = lambda *a: in_process(capsys, "validate", *a)
     ok = run("good.json")
     assert ok.returncode == 0 and "problem is valid: 2 vehicles" in ok.stdout
     proc = run("bad.json")
@@ -191,10 +191,9 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path):
 def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import glob
 
-    # SMALL's chunk and horizon: the compile is SMALL's, loaded from the session's cache.
+    # SMALL's compile, loaded from the session's cache.
     n = 256
-    args = ["eval", "planner=straight", f"n_scenarios={n}", "chunk_size=16", "scenario.horizon=40", "progress=false",
-            "plot=false", "hydra.run.dir=run"]
+    args = ["eval", *SMALL, f"n_scenarios={n}", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     # Ctrl-C lands right after the second chunk is saved, whatever the machine's speed: the
     # run's own chunk writer sends it. A shell that starts the suite in the background hands
@@ -230,7 +229,24 @@ def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
     assert summary["min_horizontal_separation_m"] is None and (tmp_path / "run/eval.png").exists()
 
 
-def test_certify_exit_codes_and_certificate(tmp_path):
+def in_process(capsys, *argv):
+    """`uavjax ARGV` in this process (verify's commands import no JAX): its exit code and
+    what it printed."""
+    from types import SimpleNamespace
+
+    from uavjax.app.cli import main
+
+    capsys.readouterr()
+    try:
+        main(list(argv))
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
+
+
+def test_certify_exit_codes_and_certificate(tmp_path, capsys, monkeypatch):
 
     from test_verify import FAST, SMALL, cruise
 
@@ -242,9 +258,8 @@ def test_certify_exit_codes_and_certificate(tmp_path):
     verify.save_plan(tmp_path / "bad.json", cruise(SMALL))
     verify.save_bundle(tmp_path / "bundle.json", SMALL, plan)
 
-    def certify(*a):
-        return subprocess.run([sys.executable, "-m", "uavjax", "certify", *a], cwd=tmp_path,
-                              capture_output=True, text=True)
+    monkeypatch.chdir(tmp_path)
+    certify = lambda *a: in_process(capsys, "certify", *a)
 
     ok = certify("plan.json", "--problem", "problem.json", "--out", "cert.json", "--write-model", "m.mps")
     assert ok.returncode == 0, ok.stderr
@@ -255,9 +270,7 @@ def test_certify_exit_codes_and_certificate(tmp_path):
     proved = certify("plan.json", "--problem", "problem.json", "--proof", "proof")
     assert proved.returncode == 0 and "proof: proof (no plan costs less than" in proved.stdout, proved.stderr
 
-    def check_proof(*a):
-        return subprocess.run([sys.executable, "-m", "uavjax", "check-proof", *a], cwd=tmp_path,
-                              capture_output=True, text=True)
+    check_proof = lambda *a: in_process(capsys, "check-proof", *a)
 
     valid = check_proof("proof", "--problem", "problem.json")
     assert valid.returncode == 0 and valid.stdout.startswith("VALID"), valid.stdout + valid.stderr

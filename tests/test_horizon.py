@@ -149,7 +149,7 @@ def test_relax_loop_is_batched_exact_and_reproducible():
         np.testing.assert_array_equal(a.states, b.states)
 
 
-def test_ch3_experiment_writes_table_and_figures_and_resumes(tmp_path):
+def test_ch3_experiment_writes_table_and_figures_and_resumes(tmp_path, capsys):
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     args = [sys.executable, "-m", "uavjax", "eval", "+experiment=ch3_formations", "horizon.formations=[linear]",
             "horizon.scenarios=[2]", "horizon.methods=[dynamic]", "progress=false", "hydra.run.dir=run"]
@@ -166,6 +166,9 @@ def test_ch3_experiment_writes_table_and_figures_and_resumes(tmp_path):
     study = chapter3.Chapter3Config(formations=("linear",), scenarios=(2,), methods=("dynamic",))
     again = chapter3.run_chapter3(study, tmp_path / "run", progress=False, plot=False)  # reuses the flight
     assert saved.read_text() == before and again["table"] == summary["table"]
-    bad = subprocess.run([*args[:5], "horizon.loop.r=0.5"], cwd=tmp_path, env=env, capture_output=True, text=True, check=False,
-                         timeout=300)
-    assert bad.returncode == 2 and "horizon.loop.r: must be >= 1" in bad.stderr
+    from uavjax.app.cli import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as bad:  # the config check, in this process
+        main(["eval", "+experiment=ch3_formations", "horizon.loop.r=0.5"])
+    assert bad.value.code == 2 and "horizon.loop.r: must be >= 1" in capsys.readouterr().err

@@ -47,7 +47,7 @@ def test_randomised_variants_move_the_boxes_reproducibly():
         online.OnlineConfig(method="astar")
 
 
-def test_ch4_experiment_writes_the_table_and_figures_and_resumes(tmp_path):
+def test_ch4_experiment_writes_the_table_and_figures_and_resumes(tmp_path, capsys):
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     args = [sys.executable, "-m", "uavjax", "eval", "+experiment=ch4", "grid.variants=0", "grid.methods=[dp,floyd]",
             "grid.scenarios=[easy,hard]", "progress=false", "hydra.run.dir=run"]
@@ -70,6 +70,9 @@ def test_ch4_experiment_writes_the_table_and_figures_and_resumes(tmp_path):
         return [{k: v for k, v in r.items() if "planning" not in k and "per_step" not in k} for r in table]
 
     assert flown(again["table"]) == flown(summary["table"])
-    bad = subprocess.run([*args[:4], "+experiment=ch4", "grid.online.risk.kappa=5"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 2 and "risk.kappa: need beta > kappa > 1" in bad.stderr
+    from uavjax.app.cli import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as bad:  # the config check, in this process
+        main(["eval", "+experiment=ch4", "grid.online.risk.kappa=5"])
+    assert bad.value.code == 2 and "risk.kappa: need beta > kappa > 1" in capsys.readouterr().err

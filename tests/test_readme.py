@@ -103,8 +103,7 @@ NEEDS = ("DATE/TIME", "ray", "submitit_slurm", "+experiment=")
 # test_falsify), so they are accepted above and not run again.
 RUN_IN_FULL = ("planner=straight",)
 # test_cli's shapes: the straight planner's compile is shared through the session's cache
-SMALL = ["n_scenarios=16", "chunk_size=16", "scenario.horizon=40", "plot_scenarios=2", "progress=false",
-         "plot=false"]
+SMALL = ["n_scenarios=16", "chunk_size=16", "scenario.horizon=40", "plot_scenarios=2", "progress=false"]
 
 
 def runnable(args: list[str]) -> bool:

@@ -44,6 +44,8 @@ def _separation_panel(ax, results: dict, safety, dim: int) -> None:
     a mark per pair, not a region) orange."""
     from matplotlib.patches import Rectangle
 
+    from ..sim.safety import FT
+
     h, v = results["m_closest_horizontal"].ravel(), results["m_closest_vertical"].ravel()
     lost = results["m_well_clear_lost"].ravel()
     ok = np.isfinite(h)
@@ -51,7 +53,7 @@ def _separation_panel(ax, results: dict, safety, dim: int) -> None:
     nmac = (h < safety.nmac_horizontal) & (v < safety.nmac_vertical)
     ax.add_patch(Rectangle((0, 0), safety.nmac_horizontal, safety.nmac_vertical, color="tab:red", alpha=0.12, lw=0))
     ax.plot([0, safety.nmac_horizontal, safety.nmac_horizontal], [safety.nmac_vertical] * 2 + [0], color="tab:red",
-            lw=1, label="NMAC cylinder (500 ft, 100 ft)")
+            lw=1, label=f"NMAC cylinder ({safety.nmac_horizontal / FT:,.0f} ft, {safety.nmac_vertical / FT:,.0f} ft)")
     for mask, colour, label in ((~lost & ~nmac, "tab:blue", "well clear"), (lost & ~nmac, "tab:orange",
                                  "lost well clear"), (nmac, "tab:red", "NMAC")):
         ax.plot(h[mask], v[mask], ".", ms=3, color=colour, alpha=0.6, label=f"{label} ({mask.sum()} pairs)")

@@ -67,7 +67,7 @@ class Metrics:
     from each UAV to each intruder over the flight (each at its own step);
     closest_horizontal / closest_vertical: (..., C, I) m, the pair's horizontal and
     vertical distance at the SAME step, the one where it comes nearest the NMAC cylinder
-    in the cylinder's units, max(h / 500 ft, v / 100 ft) (< 1 at an NMAC); well_clear_lost:
+    in the cylinder's units, max(h / nmac_horizontal, v / nmac_vertical) (< 1 at an NMAC); well_clear_lost:
     (..., C, I) bool, the pair lost well clear at some step; min_horizontal_uav / min_vertical_uav:
     (..., C, C) m between UAVs; box_distance: (..., C, B) m smallest signed distance to
     each static box (< 0: inside); popup_distance: (..., C, P) m, the same after reveal;
