@@ -20,6 +20,23 @@ def uavjax_eval(*args, cwd):
                           capture_output=True, text=True, timeout=600)
 
 
+def in_process(capsys, *argv):
+    """`uavjax ARGV` in this process (a new Python's imports cost seconds): its exit code
+    and what it printed."""
+    from types import SimpleNamespace
+
+    from uavjax.app.cli import main
+
+    capsys.readouterr()
+    try:
+        main(list(argv))
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
@@ -74,14 +91,10 @@ def test_interrupted_run_resumes_from_its_chunks(run_dir):
 def test_bad_input_is_one_line_of_error_and_exit_2(override, message, capsys):
     # in this process: `uavjax eval` checks its config before Hydra runs the job (the
     # whole command, as a process, in the next test)
-    from uavjax.app.cli import main
-
-    with pytest.raises(SystemExit) as exit_:
-        main(["eval", override])
-    err = capsys.readouterr().err
-    assert exit_.value.code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], err
+    proc = in_process(capsys, "eval", override)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
 
 
 def test_bad_input_of_the_command_is_one_line_and_no_traceback(tmp_path):
@@ -96,15 +109,11 @@ ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,tra
 
 @pytest.mark.parametrize("text", ["", "timestamp,icao24\n1,abc\n", ONE_SHORT_TRACK])
 def test_unusable_recording_is_one_line_of_error(tmp_path, text, capsys):
-    from uavjax.app.cli import main
-
     path = tmp_path / "rec.csv"
     path.write_text(text)
-    with pytest.raises(SystemExit) as exit_:
-        main(["eval", "scenario=replay", f"scenario.recording={path}"])
-    err = capsys.readouterr().err
-    assert exit_.value.code == 2 and len(err.strip().splitlines()) == 1, err
-    assert str(path) in err
+    proc = in_process(capsys, "eval", "scenario=replay", f"scenario.recording={path}")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert str(path) in proc.stderr
 
 
 def test_multirun_sweeps(tmp_path):
@@ -227,23 +236,6 @@ def test_scenarios_without_intruders_boxes_or_popups(tmp_path):
     summary = json.loads((tmp_path / "run/summary.json").read_text())
     assert summary["intruders"] == 0 and summary["nmac_events"] == 0
     assert summary["min_horizontal_separation_m"] is None and (tmp_path / "run/eval.png").exists()
-
-
-def in_process(capsys, *argv):
-    """`uavjax ARGV` in this process (verify's commands import no JAX): its exit code and
-    what it printed."""
-    from types import SimpleNamespace
-
-    from uavjax.app.cli import main
-
-    capsys.readouterr()
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
 
 
 def test_certify_exit_codes_and_certificate(tmp_path, capsys, monkeypatch):
