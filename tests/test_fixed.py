@@ -1,0 +1,158 @@
+"""The fixed-choice LP (`uavjax.plan.fixed`) and the planner built on it (`uavjax.plan.choice`)
+against SCIP: the same MILP with every discrete choice fixed, and the exact check."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import verify
+from uavjax.plan import choice, fixed, relax
+from verify.instances import crossing
+from verify.milp import Formulation, build
+
+SOLVER = fixed.SolverConfig(iterations=1500)
+SEEDS = (0, 1, 2, 3)
+PER_INSTANCE = 50
+
+
+def scip_fixed(problem, margin: float):
+    """SCIP's optimum (or None: infeasible) of the problem's MILP with every binary fixed
+    to a choice, every safety row tightened by `margin` (verify's own tightening): a
+    function of the choice, on one model built once."""
+    milp = build(problem, Formulation(big_m=1e4, reach=False, cuts=False, arrival="per_step", tighten=margin,
+                                      arrival_first=False))
+    s = milp.scip
+    s.hideOutput()
+    pairs = list(zip(*np.triu_indices(len(problem.vehicles), 1)))
+
+    def fix(var, value):
+        s.chgVarLb(var, value)
+        s.chgVarUb(var, value)
+
+    def optimum(c: fixed.Choice):
+        box, pair, arrival, speed = (np.asarray(x) for x in (c.box_face, c.separation_face, c.arrival, c.speed_face))
+        s.freeTransform()
+        for (v, n, t), faces in milp.faces.items():
+            for face, b, _ in faces:
+                fix(b, float(face == box[v, n, t - 1]))
+        for (i, j, t), faces in milp.separations.items():
+            for face, b, _ in faces:
+                fix(b, float(face == pair[pairs.index((i, j)), t - 1]))
+        for v, row in enumerate(milp.arrival):
+            for t, b in enumerate(row):
+                fix(b, float(t == arrival[v]))
+        for (v, t), zs in milp.min_speed.items():
+            for h, z in zs:
+                fix(z, float(t < arrival[v] and h == speed[v, t - 1]))
+        s.optimize()
+        return s.getObjVal() if s.getStatus() == "optimal" else None
+
+    return optimum
+
+
+def perturbed(cfg, inst, states, arrival, rng, n):
+    """n choices near the plan's: its own, and with the arrival moved, box faces and
+    separation faces flipped at random steps (so that some are infeasible)."""
+    d = cfg.dim
+    base = choice.choice_of(cfg, inst, jnp.asarray(states[..., :d]), jnp.asarray(states[..., d:]), arrival)
+    out = [base]
+    for _ in range(n - 1):
+        box = np.array(base.box_face)
+        flips = rng.random(box.shape) < rng.choice([0.0, 0.0, 0.003, 0.01])
+        box[flips] = rng.integers(0, 2 * d, size=flips.sum())
+        pair = np.array(base.separation_face)
+        flips = rng.random(pair.shape) < 0.01
+        pair[flips] = rng.integers(0, 2 * d, size=flips.sum())
+        late = np.minimum(np.asarray(arrival) + rng.integers(0, 4, size=len(arrival)), cfg.horizon)
+        out.append(fixed.Choice(jnp.asarray(box), jnp.asarray(pair), jnp.asarray(late, jnp.int32), base.speed_face))
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """Per instance: the problem, its Instance, choices near SCIP's optimal plan and near
+    the planner's guides, and SCIP's fixed-choice optima with and without the margin."""
+    rng = np.random.default_rng(0)
+    cases = []
+    for seed in SEEDS:
+        problem = crossing(seed, n_vehicles=2)
+        cfg = relax.config_for(problem)
+        inst = jax.tree_util.tree_map(jnp.asarray, relax.from_problem(problem))
+        best = verify.solve(verify.build(problem), verify.Limits(time_limit=60.0, gap=0.0)).plan
+        late = np.minimum(best.arrival_step + 1, cfg.horizon)  # the optimum itself has no room for the margin
+        choices = perturbed(cfg, inst, best.states, late, rng, PER_INSTANCE)
+        planned, exact = scip_fixed(problem, SOLVER.margin), scip_fixed(problem, 0.0)
+        cases += [(problem, cfg, inst, c, planned(c), exact(c)) for c in choices]
+    return cases
+
+
+def test_fixed_choice_lp_matches_scip_with_every_choice_fixed(reference):
+    problem, cfg, inst, _, _, _ = reference[0]
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[c for _, _, _, c, _, _ in reference])
+    insts = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[i for _, _, i, _, _, _ in reference])
+
+    @jax.jit
+    def run(insts, choices):
+        forces = jax.vmap(lambda i, c: fixed.solve(cfg, SOLVER, i, c)[0])(insts, choices)
+        return forces, jax.vmap(lambda i, c, f: fixed.residual(cfg, i, c, f))(insts, choices, forces)
+
+    forces, residual = run(insts, stacked)
+    agree = feasible = 0
+    for (problem, _, _, c, planned, exact), f, r in zip(reference, np.asarray(forces), np.asarray(residual)):
+        if exact is None:  # no plan meets the choice: ours cannot claim one does
+            assert r > 0
+            continue
+        if planned is None:
+            continue  # feasible only without the margin: ours may go either way
+        feasible += 1
+        cost = float(np.sum(np.asarray(c.arrival))) + problem.fuel_weight * float(np.sum(np.abs(f)))
+        if r <= 0:
+            assert cost >= exact - 1e-6 * abs(exact)  # a plan that meets the choice costs at least its optimum
+        # measured: 1.0e-4 to 2.3e-4 of the cost above SCIP's (the elastic term and ADMM's
+        # accuracy at 1,500 steps; docs/models.md): this checks 3e-4
+        agree += r <= 0 and abs(cost - planned) <= 3e-4 * abs(planned)
+    infeasible = sum(exact is None for *_, exact in reference)
+    assert infeasible >= 20 and feasible >= 80, (infeasible, feasible)  # both kinds are drawn
+    assert agree >= 0.95 * feasible, (agree, feasible)
+
+
+def test_rows_are_the_dense_operator_and_every_row_is_unit():
+    cfg = relax.config_for(crossing(0, n_vehicles=3))
+    cfg = dataclasses.replace(cfg, dim=3, horizon=6)
+    op = fixed.operator(cfg, 3, SOLVER)
+    x = np.random.default_rng(1).normal(size=(3, 6, 3))
+    rows = fixed.rows(cfg, jnp.asarray(x))
+    _, g = relax._response(cfg)
+    f = np.einsum("ts,csk->ctk", np.linalg.inv(g[1:, :, 0]), x)  # x: the forced positions
+    v = np.einsum("ts,csk->ctk", g[1:, :, 1], f)
+    normals = verify.kinematics.hgon(cfg.vehicle.n_faces)
+    np.testing.assert_allclose(rows["control"], f, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rows["speed"], v[..., :2] @ normals.T, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rows["climb"], v[..., 2], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rows["separation"], x[[0, 0, 1]] - x[[1, 2, 2]], rtol=1e-9, atol=1e-9)
+    assert op.inverse.shape == (54, 54) and np.all(op.scale > 0)
+
+
+def test_planner_plans_pass_the_exact_check_as_they_come_out():
+    problems = [crossing(seed, n_vehicles=2) for seed in (0, 1)]
+    cfg = relax.config_for(problems[0])
+    insts = relax.stack([relax.from_problem(p) for p in problems])
+    out = choice.plan_batch(cfg, choice.ChoiceConfig(), insts, jax.random.key(0))
+    assert int(out.candidates[0]) > len(problems)
+    for i, p in enumerate(problems):
+        one = relax.take(out.plan, i)
+        exact = verify.check(p, verify.Plan(np.asarray(one.states), np.asarray(one.controls)))
+        assert exact.feasible == bool(out.feasible[i])  # the flag is the exact check's verdict
+        if exact.feasible:
+            assert abs(float(exact.cost) - float(one.cost)) <= 1e-6 * float(exact.cost)
+    assert np.any(np.asarray(out.feasible))
+
+
+def test_bad_settings_name_the_field():
+    with pytest.raises(ValueError, match="solver.iterations"):
+        fixed.SolverConfig(iterations=0)
+    with pytest.raises(ValueError, match="choice.arrival_offsets"):
+        choice.ChoiceConfig(arrival_offsets=())

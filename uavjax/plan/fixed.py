@@ -1,0 +1,285 @@
+"""The plan's MILP with every discrete choice fixed: one linear program, solved for a whole
+batch by ADMM with ONE precomputed operator (docs/models.md, "Discrete choice + one convex
+solve").
+
+Once the faces of every box at every step, the separation face of every vehicle pair at
+every step, the arrival step and the minimum-speed face are fixed, every constraint of the
+MILP (thesis 3.11-3.39) is a bound on a FIXED linear function of the forces f (C, T, d):
+a position coordinate at a step (a box face, the airspace, the goal window from the arrival
+on, 3.38), the velocity along one H-gon normal (speed limit 3.30; the minimum speed on its
+chosen face), a force along one normal (3.33), the difference of two vehicles' coordinates
+(separation, the formation). A row for every constraint that CAN apply, with bounds ±∞
+where it does not, makes the matrix the same for every instance of a shape and for every
+choice; only the bounds (and the initial states, in them) change. So one factorisation
+serves the whole batch: an ADMM iteration (the OSQP splitting, x-step with the inverse of
+γBᵀB + σI + ρAᵀA, z-step a clip, the fuel ε|f| (3.1) a soft threshold on the force rows)
+is a batched matrix product plus a clip. The variables are the positions' forced parts,
+not the forces (`_time_maps`).
+
+Constraints are planned `margin` inside (δ m on positions, δ/dt on speeds, δ m/dt² on
+forces, as `verify.Formulation(tighten=δ)`), and a candidate is feasible when its plan
+passes the exact constraints WITHOUT the margin (`relax.violation`): the residual test,
+so an infeasible choice is never returned as a plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from verify.kinematics import hgon
+
+from ..sim.dynamics import hgon_normals
+from .relax import Instance, RelaxConfig, _pairs, _response
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Static settings of the batched LP solve.
+
+    iterations: ADMM steps per solve; rho: the penalty on every (row-normalised) constraint;
+    elastic 1/N: γ, the cost is Σ|f| + γ/2 |f|² (strong convexity: ADMM on the pure LP
+    needs ~10x the steps to the same residual; docs/models.md);
+    sigma: the proximal term that keeps the x-step's matrix invertible; relaxation: OSQP's α;
+    margin m: δ, how far inside each constraint a plan is planned (δ on positions, δ/dt on
+    speeds, δ·mass/dt² on forces), so that an ADMM residual below it leaves the plan exactly
+    feasible.
+    """
+
+    iterations: int = 400
+    rho: float = 3.0
+    sigma: float = 1e-6
+    relaxation: float = 1.6
+    margin: float = 0.5
+    elastic: float = 0.03
+
+    def __post_init__(self):
+        for name, ok, why in (("iterations", self.iterations >= 1, ">= 1"), ("rho", self.rho > 0, "> 0"),
+                              ("sigma", self.sigma > 0, "> 0"), ("relaxation", 0 < self.relaxation < 2, "in (0, 2)"),
+                              ("margin", self.margin >= 0, ">= 0"), ("elastic", self.elastic >= 0, ">= 0")):
+            if not ok:
+                raise ValueError(f"solver.{name}: must be {why}, got {getattr(self, name)}")
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Choice:
+    """Every discrete choice of ONE instance's MILP (plan steps 1..T).
+
+    box_face: (C, B+I, T) int, per box (static and pop-ups, then moving) the face the
+    vehicle stays outside of: 2k below lo_k, 2k+1 above hi_k (`verify.Plan.active_face`);
+    separation_face: (P, T) int, per vehicle pair i < j (np.triu_indices order) the face of
+    p_i - p_j: 2k at most -separation on axis k, 2k+1 at least +separation;
+    arrival: (C,) int in [0, T], the step from which the goal window holds;
+    speed_face: (C, T) int, the H-gon normal along which the speed is >= v_min before arrival.
+    """
+
+    box_face: jax.Array
+    separation_face: jax.Array
+    arrival: jax.Array
+    speed_face: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Warm:
+    """ADMM's iterate: x (n,) the forced positions Gp f flattened (C, T, d) m (the LP's
+    variables, `rows`); z, y (m,) the constraint rows (scaled) and their duals. A solve from a previous one's Warm continues it."""
+
+    x: jax.Array
+    z: jax.Array
+    y: jax.Array
+
+
+@dataclass(frozen=True)
+class Operator:
+    """The constant part of the LP of a shape, as numpy: the row scale (m,) that gives every
+    row of A unit norm, the x-step inverse K (n, n) = (γ BᵀB + σI + ρ AᵀA)⁻¹ of the scaled A,
+    the forces of the variables B (T, T) (f = B x along time, per vehicle and axis), the
+    forced velocity of them (T, T), and where each block of rows starts: name -> (start, shape)."""
+
+    scale: np.ndarray
+    inverse: np.ndarray
+    force: np.ndarray
+    velocity: np.ndarray
+    blocks: dict
+
+
+def _time_maps(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(B, V) (T, T): the forces and the forced velocities at steps 1..T of the variables x,
+    the forced positions at steps 1..T (x = Gp f, Gp the ZOH response of thesis 3.23).
+    Positions, not forces, are the variables: a position row is then a unit row and a force
+    a second difference of x, where in f a position is a double sum, and ADMM on the forces
+    converges far slower (measured: docs/models.md)."""
+    _, g = _response(cfg)
+    force = np.linalg.inv(g[1:, :, 0])
+    return force, g[1:, :, 1] @ force
+
+
+def rows(cfg: RelaxConfig, x: jax.Array) -> dict:
+    """The LP's rows (unscaled) of the variables x (C, T, d), block by block: a fixed
+    linear map (the same for every instance and choice of the shape)."""
+    d, C = cfg.dim, x.shape[0]
+    force_map, velocity_map = (jnp.asarray(m, x.dtype) for m in _time_maps(cfg))
+    normals = jnp.asarray(hgon(cfg.vehicle.n_faces), x.dtype)
+    f = jnp.einsum("ts,csk->ctk", force_map, x)
+    v = jnp.einsum("ts,csk->ctk", velocity_map, x)
+    out = {"position": x, "speed": v[..., :2] @ normals.T, "force": f[..., :2] @ normals.T, "control": f}
+    if d == 3:
+        out["climb"] = v[..., 2]
+    i, j = _pairs(C)
+    out["separation"] = x[i] - x[j]
+    if cfg.formation:
+        out["formation"] = (x - x[:1]).at[0].set(0.0)  # row 0 is the leader's own: no bound
+    return out
+
+
+def _flat(cfg: RelaxConfig, blocks: dict) -> jax.Array:
+    return jnp.concatenate([blocks[name].reshape(-1) for name in _order(cfg)])
+
+
+def _order(cfg: RelaxConfig) -> tuple[str, ...]:
+    return ("position", "speed", "force", "control") + (("climb",) if cfg.dim == 3 else ()) + (
+        "separation",) + (("formation",) if cfg.formation else ())
+
+
+@lru_cache(maxsize=32)
+def operator(cfg: RelaxConfig, C: int, solver: SolverConfig) -> Operator:
+    """The LP's constant operator for C vehicles of `cfg`'s shape (numpy, built once)."""
+    n = C * cfg.horizon * cfg.dim
+    with jax.ensure_compile_time_eval():
+        dense = np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim))))(
+            jnp.zeros(n, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)), np.float64)
+        shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim))).items()}
+    norm = np.linalg.norm(dense, axis=1)
+    scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
+    a = dense * scale[:, None]
+    force, velocity = _time_maps(cfg)
+    basis = np.kron(np.eye(C), np.kron(force, np.eye(cfg.dim)))
+    kkt = solver.elastic * basis.T @ basis + solver.sigma * np.eye(n) + solver.rho * a.T @ a
+    blocks, start = {}, 0
+    for name in _order(cfg):
+        blocks[name] = (start, shapes[name])
+        start += int(np.prod(shapes[name]))
+    return Operator(scale, np.linalg.inv(kkt), force, velocity, blocks)
+
+
+def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
+    """The rows' bounds for ONE instance and choice, before scaling: lo, hi (m,) on A_raw f,
+    the free response of the initial states already moved to the bounds' side."""
+    lim, d, T, dt = cfg.vehicle, cfg.dim, cfg.horizon, cfg.dt
+    C = inst.start.shape[0]
+    dv, df = margin / dt, margin * lim.mass / dt**2
+    inf = jnp.inf
+    phi, _ = _response(cfg)
+    p0, v0 = inst.start[:, None, :d], inst.start[:, None, d:]
+    free_p = phi[None, 1:, 0, 0, None] * p0 + phi[None, 1:, 0, 1, None] * v0  # (C, T, d)
+    free_v = phi[None, 1:, 1, 1, None] * v0
+    steps = jnp.arange(1, T + 1)
+    on = inst.active[:, None, None]
+
+    # positions: airspace ∩ every box's chosen face ∩ the goal window from the arrival on
+    lo = jnp.broadcast_to(inst.position_min + margin, (C, T, d))
+    hi = jnp.broadcast_to(inst.position_max - margin, (C, T, d))
+    box_lo = jnp.concatenate([jnp.broadcast_to(inst.box_lo[:, None], (inst.box_lo.shape[0], T + 1, d)),
+                              inst.moving_lo])[:, 1:]  # (B+I, T, d)
+    box_hi = jnp.concatenate([jnp.broadcast_to(inst.box_hi[:, None], (inst.box_hi.shape[0], T + 1, d)),
+                              inst.moving_hi])[:, 1:]
+    K = T if cfg.moving_steps is None else cfg.moving_steps
+    counts = jnp.concatenate([inst.box_active[:, None] & (steps[None] >= inst.box_from[:, None]),
+                              inst.moving_active[:, None] & (steps[None] <= jnp.minimum(inst.moving_until, K)[:, None])])
+    axis = jnp.arange(d)
+    face_axis, above = choice.box_face // 2, choice.box_face % 2 == 1  # (C, B+I, T)
+    picked = counts[None, :, :, None] & (face_axis[..., None] == axis)  # (C, B+I, T, d)
+    below_bound = jnp.where(picked & ~above[..., None], box_lo[None] - margin, inf)
+    above_bound = jnp.where(picked & above[..., None], box_hi[None] + margin, -inf)
+    hi = jnp.minimum(hi, jnp.min(below_bound, 1, initial=inf))
+    lo = jnp.maximum(lo, jnp.max(above_bound, 1, initial=-inf))
+    holding = (steps[None] >= choice.arrival[:, None])[..., None]
+    tol = lim.goal_tolerance - margin
+    lo = jnp.where(holding, jnp.maximum(lo, inst.goal[:, None] - tol), lo)
+    hi = jnp.where(holding, jnp.minimum(hi, inst.goal[:, None] + tol), hi)
+    limits = {"position": (jnp.where(on, lo - free_p, -inf), jnp.where(on, hi - free_p, inf))}
+
+    # speeds along the H-gon normals; the minimum speed on the chosen face before arrival
+    normals = hgon_normals(lim.n_faces)
+    along = free_v[..., :2] @ normals.T  # (C, T, H)
+    before = (steps[None] < choice.arrival[:, None])[..., None]
+    slow = before & (choice.speed_face[..., None] == jnp.arange(lim.n_faces)) & (lim.v_min > 0)
+    limits["speed"] = (jnp.where(slow & on, lim.v_min + dv - along, -inf),
+                     jnp.where(on, lim.v_max - dv - along, inf))
+    H = lim.n_faces
+    limits["force"] = (jnp.full((C, T, H), -inf), jnp.where(on, lim.f_max - df, inf) * jnp.ones((C, T, H)))
+    if d == 3:
+        force_lo = jnp.concatenate([jnp.full((C, T, 2), -inf), jnp.full((C, T, 1), lim.fz_min + df)], -1)
+        force_hi = jnp.concatenate([jnp.full((C, T, 2), inf), jnp.full((C, T, 1), lim.fz_max - df)], -1)
+        limits["control"] = (force_lo, force_hi)
+        limits["climb"] = (jnp.where(on[..., 0], lim.vz_min + dv - free_v[..., 2], -inf),
+                         jnp.where(on[..., 0], lim.vz_max - dv - free_v[..., 2], inf))
+    else:
+        limits["control"] = (jnp.full((C, T, d), -inf), jnp.full((C, T, d), inf))
+    i, j = _pairs(C)
+    sep = inst.separation + margin
+    both = (inst.active[i] & inst.active[j])[:, None, None]
+    chosen = both & (choice.separation_face[..., None] // 2 == axis)
+    up = choice.separation_face[..., None] % 2 == 1
+    gap = free_p[i] - free_p[j]
+    limits["separation"] = (jnp.where(chosen & up, sep - gap, -inf), jnp.where(chosen & ~up, -sep - gap, inf))
+    if cfg.formation:
+        held = inst.active[:, None, None] & inst.formation_on[None, 1:, None] & (jnp.arange(C) > 0)[:, None, None]
+        ftol = inst.formation_tolerance - margin
+        rel = inst.formation[:, None] - (free_p - free_p[:1])
+        limits["formation"] = (jnp.where(held, rel - ftol, -inf), jnp.where(held, rel + ftol, inf))
+    return (_flat(cfg, {k: lo for k, (lo, _) in limits.items()}), _flat(cfg, {k: hi for k, (_, hi) in limits.items()}))
+
+
+def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice, warm: Warm | None = None
+          ) -> tuple[jax.Array, Warm]:
+    """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel Σ|f| (plus
+    `solver.elastic`/2 |f|²) that keep every constraint the choice fixes `solver.margin`
+    inside, as ADMM's iterate after `solver.iterations` steps (approximate: `residual`
+    decides whether the choice holds), and the iterate to continue from."""
+    C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
+    op = operator(cfg, C, solver)
+    dtype = inst.start.dtype
+    scale, k = jnp.asarray(op.scale, dtype), jnp.asarray(op.inverse, dtype)
+    lo, hi = bounds(cfg, inst, choice, solver.margin)
+    lo, hi = lo * scale, hi * scale
+    forward = lambda x: scale * _flat(cfg, rows(cfg, x.reshape(C, T, d)))
+    x0 = jnp.zeros(C * T * d, dtype)
+    backward = jax.linear_transpose(forward, x0)
+    start, shape = op.blocks["control"]
+    n_control = int(np.prod(shape))
+    # the cost Σ|f| on the force rows z = scale·f, as the soft threshold of the z-step;
+    # weight 1, not ε: with the arrival fixed that rescales the objective, not its argmin
+    fuel = jnp.zeros_like(scale).at[start : start + n_control].set(
+        jnp.repeat(inst.active, n_control // C) / scale[start : start + n_control])
+    rho, sigma, alpha = solver.rho, solver.sigma, solver.relaxation
+
+    def step(state, _):
+        x, z, y = state
+        x_new = k @ (sigma * x + backward(rho * z - y)[0])
+        z_relaxed = alpha * forward(x_new) + (1 - alpha) * z
+        v = z_relaxed + y / rho
+        z_new = jnp.clip(jnp.sign(v) * jnp.maximum(jnp.abs(v) - fuel / rho, 0.0), lo, hi)
+        return (alpha * x_new + (1 - alpha) * x, z_new, y + rho * (z_relaxed - z_new)), None
+
+    if warm is None:
+        warm = Warm(x0, jnp.clip(jnp.zeros_like(lo), lo, hi), jnp.zeros_like(lo))
+    x, z, y = jax.lax.scan(step, (warm.x, warm.z, warm.y), None, length=solver.iterations)[0]
+    forces = jnp.einsum("ts,csk->ctk", jnp.asarray(op.force, dtype), x.reshape(C, T, d))
+    return forces, Warm(x, z, y)
+
+
+def residual(cfg: RelaxConfig, inst: Instance, choice: Choice, forces: jax.Array) -> jax.Array:
+    """() the largest excess of forces (C, T, d) over the rows the choice fixes, without
+    the margin (m, m/s or N; <= 0: the choice holds; > 0 for every choice no plan meets)."""
+    _, g = _response(cfg)
+    x = jnp.einsum("ts,csk->ctk", jnp.asarray(g[1:, :, 0], forces.dtype), forces)
+    lo, hi = bounds(cfg, inst, choice, 0.0)
+    values = _flat(cfg, rows(cfg, x))
+    return jnp.max(jnp.maximum(lo - values, values - hi))
