@@ -67,7 +67,7 @@ def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
     from uavjax.bench import relax as relax_bench
 
     with jax.enable_x64(False):  # the benchmark's own setting: float32
-        relax_bench.main(["--instances", "1", "--vehicles", "2", "--batch", "2", "--iterations", "30", "--rounds", "1"])
+        relax_bench.main(["--instances", "1", "--vehicles", "2", "--batch", "2", "--iterations", "30", "--rounds", "2"])
     line = last_line(capsys)
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())

@@ -5,8 +5,9 @@ a time, and the quality of the planner's plans.
 Instances: `verify.instances.crossing(seed)` (3 UAVs, T = 20, 5 boxes, 1 intruder), seeds
 0..N-1. SCIP: `verify.solve` (decomposed by vehicle where that is exact) with gap 0, the
 wall time of build + solve per instance. Ours, `--planner`:
-- `choice` (default): discrete choices from guide paths + one batched LP solve of every
-  candidate (`uavjax.plan.choice`); its plans are scored exactly as they come out;
+- `choice` (default): discrete choices read off a short relaxation's descents + batched LP
+  solves of every candidate (`uavjax.plan.choice`); its plans are scored exactly as they
+  come out;
 - `relax`: the smooth relaxation (`uavjax.plan.relax`), whose plans are scored after
   `verify.repair` (faces fixed, arrival free, in SCIP), and the repair's time (per plan,
   one at a time) is added to the batch's.

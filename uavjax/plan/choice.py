@@ -1,24 +1,26 @@
 """The batched planner as discrete choice + one exact convex solve (docs/models.md,
 "Discrete choice + one convex solve").
 
-ONE instance at a time (vmap at the edge). Candidate discrete choices come from guide
-paths: per homotopy (the straight route, past the boxes it crosses on the nearer side and
-on the far side, as `relax._beside` draws them, and random via points), a polyline from the
-start through its via points to the goal, flown at constant speed so as to arrive at each
-candidate arrival step (the route's length at the speed limit, plus `arrival_offsets`).
-Each guide gives its choice: per box and step the face with the most room, per vehicle
-pair and step the separation face with the most room, per step the H-gon face of the
-guide's velocity for the minimum speed. Every candidate of the instance is solved in the
-same batch (`fixed.solve`); then each candidate's choice is read again from its own solved
-plan (the faces that hold there: the plan stays feasible, so a re-solve can only lower its
-cost) and a mixed candidate takes each vehicle's cheapest own-feasible candidate; both are
-solved once more, warm. The cheapest candidate whose plan passes the exact constraints
-(no margin) wins; an instance with none flies its least-violating candidate, reported as
-infeasible.
+ONE instance at a time (vmap at the edge). Candidate paths come from a SHORT relaxation
+(`relax.descents`: `homotopies` starts × `arrival_offsets`, `descent_iterations` steps,
+every descent kept, not only the best); each path gives a discrete choice: per box and
+step the face with the most room, per vehicle pair and step the separation face with the
+most room, per step the H-gon face of its velocity for the minimum speed (`choice_of`).
+Then every candidate of the instance is solved in the same batch (`fixed.solve`), in rounds:
+1. the path's faces with the goal held at T only, each `pull` weight pulling the plan to
+   its goal (Σ_t |p_t - g|₁): as early as those faces let it get there;
+2. the faces that plan keeps (they hold there, so the choice is feasible) and its arrival
+   step, and one step later (room for the margin), at least fuel: the MILP's own cost;
+3. (and each further round) read back again, one step earlier where the plan held;
+and a mixed candidate takes each vehicle's cheapest candidate that keeps its own
+constraints. Rounds after the first start warm. The cheapest candidate whose plan meets
+every constraint exactly (no margin) wins; an instance with none flies its least-violating
+candidate, reported as infeasible.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -27,34 +29,46 @@ import jax.numpy as jnp
 
 from ..sim.dynamics import hgon_normals
 from . import fixed
-from .relax import Instance, Relaxed, RelaxConfig, _beside, _faces, _pairs, plan_of, violations
+from .relax import Instance, Relaxed, RelaxConfig, _faces, _force, _pairs, descents, initial, plan_of, violations
 
 
 @dataclass(frozen=True)
 class ChoiceConfig:
     """Static settings of the planner.
 
-    homotopies: guide routes per vehicle (>= 1: the straight one; 2, 3: past the crossed
-    boxes on the nearer and the far side; more: random via points `spread` × the route
-    length off the middle of the straight route); arrival_offsets: steps added to each
-    guide's earliest arrival (its length at the speed limit); solver: the LP solve;
-    rounds: 1 solves the guides' choices only, 2 also the choices read back from those
-    plans and the per-vehicle mix (warm-started); seed: the random via points' stream.
+    homotopies: the short relaxation's starts (`relax.initial`: the straight line, past
+    the crossed boxes on either side, random via points); arrival_offsets: its candidate
+    arrival steps after each vehicle's earliest; descent_iterations: its Adam steps;
+    pull 1/m: the first round's weights on Σ|p_t - g|₁ (each a candidate of its own);
+    rounds (>= 2): solve rounds (see the module docstring); solver: the LP solve of the
+    first round (`fixed.SolverConfig`); warm_iterations: ADMM steps of the later rounds,
+    which start from the previous round's iterate.
     """
 
     homotopies: int = 3
-    arrival_offsets: tuple[int, ...] = (1, 2, 3)
-    spread: float = 0.4
-    rounds: int = 2
+    arrival_offsets: tuple[int, ...] = (0, 2)
+    descent_iterations: int = 100
+    pull: tuple[float, ...] = (1.0, 10.0)
+    rounds: int = 3
     solver: fixed.SolverConfig = field(default_factory=fixed.SolverConfig)
+    warm_iterations: int = 200
 
     def __post_init__(self):
+        def bad(name, reason):
+            raise ValueError(f"choice.{name}: {reason}, got {getattr(self, name)}")
+
         if self.homotopies < 1:
-            raise ValueError(f"choice.homotopies: must be >= 1, got {self.homotopies}")
+            bad("homotopies", "must be >= 1")
         if not self.arrival_offsets or min(self.arrival_offsets) < 0:
-            raise ValueError(f"choice.arrival_offsets: must be a nonempty list of steps >= 0, got {self.arrival_offsets}")
-        if self.rounds < 1:
-            raise ValueError(f"choice.rounds: must be >= 1, got {self.rounds}")
+            bad("arrival_offsets", "must be a nonempty list of steps >= 0")
+        if self.descent_iterations < 1:
+            bad("descent_iterations", "must be >= 1")
+        if not self.pull or not all(p > 0 for p in self.pull):
+            bad("pull", "must be a nonempty list of weights > 0 (1/m)")
+        if self.rounds < 2:
+            bad("rounds", "must be >= 2")
+        if self.warm_iterations < 1:
+            bad("warm_iterations", "must be >= 1")
 
 
 @jax.tree_util.register_dataclass
@@ -70,52 +84,6 @@ class Chosen:
     choice: fixed.Choice
     candidates: jax.Array
     feasible_candidates: jax.Array
-
-
-def via_points(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> jax.Array:
-    """(R, C, 2, d) m the guides' via points: homotopy 0 the straight route (both via
-    points on it), 1 and 2 past the boxes it crosses on the nearer and the far side
-    (`relax._beside`; straight where it crosses none), the rest random via points halfway."""
-    d, R = cfg.dim, choice_cfg.homotopies
-    start, goal = inst.start[:, :d], inst.goal
-    route = goal - start
-    length = jnp.sqrt(jnp.sum(route[:, :2] ** 2, -1, keepdims=True) + 1e-9)
-    lateral = jnp.concatenate([jnp.stack([-route[:, 1], route[:, 0]], -1) / length, jnp.zeros_like(route[:, 2:])], -1)
-    offset = choice_cfg.spread * jax.random.uniform(key, (R, route.shape[0], 1), minval=-1.0, maxval=1.0)
-    offset = offset.at[0].set(0.0)
-    middle = start[None] + 0.5 * route[None] + offset * length[None] * lateral[None]  # (R, C, d)
-    via = jnp.stack([middle, middle], 2)
-    straight = jnp.stack([start + route / 3, start + 2 * route / 3], 1)  # (C, 2, d)
-    via = via.at[0].set(straight)
-    crosses, sides = jax.vmap(lambda s, g: _beside(cfg, inst, s, g))(start, goal)  # (C,), (C, 2, 2, d)
-    n = min(2, R - 1)
-    beside = jnp.where(crosses[:, None, None, None], sides, straight[:, None])  # (C, 2 sides, 2, d)
-    return via.at[1 : 1 + n].set(jnp.moveaxis(beside, 1, 0)[:n])
-
-
-def guide(cfg: RelaxConfig, start: jax.Array, via: jax.Array, goal: jax.Array, arrival) -> jax.Array:
-    """ONE vehicle's guide positions (T+1, d) m: the polyline start -> via (V, d) -> goal
-    flown at constant speed, reaching the goal at step `arrival` and holding it."""
-    points = jnp.concatenate([start[None], via, goal[None]])
-    legs = jnp.sqrt(jnp.sum(jnp.diff(points, axis=0) ** 2, -1) + 1e-12)
-    ends = jnp.concatenate([jnp.zeros(1), jnp.cumsum(legs)])
-    along = ends[-1] * jnp.minimum(jnp.arange(cfg.horizon + 1) / jnp.maximum(arrival, 1), 1.0)
-    leg = jnp.clip(jnp.searchsorted(ends, along, side="right") - 1, 0, legs.shape[0] - 1)
-    frac = jnp.clip((along - ends[leg]) / legs[leg], 0.0, 1.0)[:, None]
-    return points[leg] + frac * (points[leg + 1] - points[leg])
-
-
-def earliest(cfg: RelaxConfig, start: jax.Array, via: jax.Array, goal: jax.Array) -> jax.Array:
-    """() int the first step ONE vehicle could reach its goal window along the polyline
-    start -> via -> goal at the speed limit (horizontal length; in 3-D also the climb)."""
-    lim = cfg.vehicle
-    points = jnp.concatenate([start[None], via, goal[None]])
-    steps = (jnp.sum(jnp.sqrt(jnp.sum(jnp.diff(points[:, :2], axis=0) ** 2, -1))) - lim.goal_tolerance) / (
-        lim.v_max * cfg.dt)
-    if cfg.dim == 3:
-        gap = goal[2] - start[2]
-        steps = jnp.maximum(steps, (jnp.abs(gap) - lim.goal_tolerance) / (jnp.where(gap > 0, lim.vz_max, -lim.vz_min) * cfg.dt))
-    return jnp.clip(jnp.ceil(steps), 1, cfg.horizon).astype(jnp.int32)
 
 
 def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities: jax.Array, arrival) -> fixed.Choice:
@@ -134,50 +102,49 @@ def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities
                         jnp.asarray(arrival, jnp.int32), speed_face.astype(jnp.int32))
 
 
-def _solved(cfg: RelaxConfig, solver: fixed.SolverConfig, inst: Instance, choice: fixed.Choice, warm=None):
-    forces, warm = fixed.solve(cfg, solver, inst, choice, warm)
+def _solved(cfg: RelaxConfig, solver: fixed.SolverConfig, inst: Instance, choice: fixed.Choice, warm=None, pull=0.0):
+    forces, warm = fixed.solve(cfg, solver, inst, choice, warm, pull)
     return plan_of(cfg, inst, forces), warm
 
 
 def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Chosen:
     """The planner's best plan for ONE instance (see the module docstring)."""
-    d = cfg.dim
-    via = via_points(cfg, choice_cfg, inst, key)  # (R, C, 2, d)
-    first = jax.vmap(jax.vmap(lambda s, v, g: earliest(cfg, s, v, g)), in_axes=(None, 0, None))(
-        inst.start[:, :d], via, inst.goal)  # (R, C)
-    offsets = jnp.asarray(choice_cfg.arrival_offsets)
-    arrivals = jnp.minimum(first[:, None] + offsets[None, :, None], cfg.horizon)  # (R, K, C)
-    arrivals = arrivals.reshape(-1, arrivals.shape[-1])
-    via = jnp.repeat(via, len(choice_cfg.arrival_offsets), axis=0)  # (R K, C, 2, d)
-    paths = jax.vmap(jax.vmap(lambda s, v, g, a: guide(cfg, s, v, g, a), in_axes=(0, 0, 0, 0)), in_axes=(None, 0, None, 0))(
-        inst.start[:, :d], via, inst.goal, arrivals)  # (R K, C, T+1, d)
-    velocities = jnp.gradient(paths, cfg.dt, axis=2)
-    velocities = velocities.at[:, :, 0].set(inst.start[None, :, d:])
-    choices = jax.vmap(lambda p, v, a: choice_of(cfg, inst, p, v, a))(paths, velocities, arrivals)
-    solve = jax.vmap(lambda c, w: _solved(cfg, choice_cfg.solver, inst, c, w))
-    plans, warms = solve(choices, None)
-    join = lambda a, b: jnp.concatenate([a, b])
+    d, T = cfg.dim, cfg.horizon
+    short = dataclasses.replace(cfg, iterations=choice_cfg.descent_iterations, restarts=choice_cfg.homotopies,
+                                arrival_offsets=choice_cfg.arrival_offsets)
+    paths = jax.vmap(lambda w: plan_of(cfg, inst, _force(cfg, w)))(descents(short, inst, initial(short, inst, key)))
+    read = jax.vmap(lambda r, a: choice_of(cfg, inst, r.states[..., :d], r.states[..., d:], a))
+    solve = jax.vmap(lambda c, w, pull: _solved(cfg, choice_cfg.solver, inst, c, w, pull))
+    warm_solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.warm_iterations)
+    resolve = jax.vmap(lambda c, w, pull: _solved(cfg, warm_solver, inst, c, w, pull))
+    join = lambda *trees: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
+
+    # 1: the paths' faces, the goal held at T only, pulled to the goal: as early as they let
+    pulls = jnp.asarray(choice_cfg.pull)
+    paths = jax.tree_util.tree_map(lambda a: jnp.repeat(a, pulls.shape[0], axis=0), paths)
+    latest = jnp.full(paths.arrival_step.shape, T, jnp.int32)
+    pulled, warms = solve(read(paths, latest), None, jnp.tile(pulls, latest.shape[0] // pulls.shape[0]))
+    # 2: the faces that plan keeps, its arrival (and one step later, for the margin), least fuel
+    arrived = jnp.where(pulled.arrival_step < 0, T, pulled.arrival_step)
+    choices = join(read(pulled, arrived), read(pulled, jnp.minimum(arrived + 1, T)))
+    plans, warms = resolve(choices, join(warms, warms), jnp.zeros(choices.arrival.shape[0]))
     every_plan, every_choice = plans, choices
-    for _ in range(choice_cfg.rounds - 1):
-        # each candidate's choice read back from its own plan: the faces that hold there
-        again = jax.vmap(lambda r, c: choice_of(cfg, inst, r.states[..., :d], r.states[..., d:], c.arrival))(plans, choices)
-        plans, warms = solve(again, warms)
-        choices = again
-        every_plan = jax.tree_util.tree_map(join, every_plan, plans)
-        every_choice = jax.tree_util.tree_map(join, every_choice, choices)
-    if choice_cfg.rounds > 1:
-        # the mix: each vehicle's own cheapest candidate that keeps its own constraints
-        own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(every_plan)  # (N, C)
-        late = jnp.where(every_plan.arrival_step < 0, cfg.horizon + 1, every_plan.arrival_step)
-        pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e6 + own) + late, axis=0)  # (C,)
-        vehicles = jnp.arange(pick.shape[0])
-        states = every_plan.states[pick, vehicles]
-        mixed = choice_of(cfg, inst, states[..., :d], states[..., d:], every_choice.arrival[pick, vehicles])
-        mixed_plan, _ = _solved(cfg, choice_cfg.solver, inst, mixed)
-        add = lambda a, b: jnp.concatenate([a, b[None]])
-        every_plan = jax.tree_util.tree_map(add, every_plan, mixed_plan)
-        every_choice = jax.tree_util.tree_map(add, every_choice, mixed)
-    plans, choices = every_plan, every_choice
+    for _ in range(choice_cfg.rounds - 2):
+        # read back again, one step earlier for every vehicle where the plan held
+        earlier = jnp.where((plans.violation <= 0)[:, None], jnp.maximum(choices.arrival - 1, 1), choices.arrival)
+        choices = read(plans, earlier)
+        plans, warms = resolve(choices, warms, jnp.zeros(earlier.shape[0]))
+        every_plan, every_choice = join(every_plan, plans), join(every_choice, choices)
+    # the mix: each vehicle's own cheapest candidate that keeps its own constraints
+    own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(every_plan)  # (N, C)
+    late = jnp.where(every_plan.arrival_step < 0, T + 1, every_plan.arrival_step)
+    pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e6 + own) + late, axis=0)  # (C,)
+    vehicles = jnp.arange(pick.shape[0])
+    states = every_plan.states[pick, vehicles]
+    mixed = choice_of(cfg, inst, states[..., :d], states[..., d:], every_choice.arrival[pick, vehicles])
+    mixed_plan, _ = _solved(cfg, choice_cfg.solver, inst, mixed)
+    add = lambda tree, one: jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), tree, one)
+    plans, choices = add(every_plan, mixed_plan), add(every_choice, mixed)
     held = plans.violation <= 0.0
     best = jnp.argmin(jnp.where(held, plans.cost, 1e9 + plans.violation))
     take = lambda tree: jax.tree_util.tree_map(lambda a: a[best], tree)

@@ -168,17 +168,23 @@ def operator(cfg: RelaxConfig, C: int, solver: SolverConfig) -> Operator:
     return Operator(scale, np.linalg.inv(kkt), force, velocity, blocks)
 
 
+def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
+    """The positions and velocities (C, T, d) at steps 1..T with no force: the initial
+    states' part of every row (the forced part is the variables')."""
+    d = cfg.dim
+    phi, _ = _response(cfg)
+    p0, v0 = inst.start[:, None, :d], inst.start[:, None, d:]
+    return phi[None, 1:, 0, 0, None] * p0 + phi[None, 1:, 0, 1, None] * v0, phi[None, 1:, 1, 1, None] * v0
+
+
 def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
-    """The rows' bounds for ONE instance and choice, before scaling: lo, hi (m,) on A_raw f,
-    the free response of the initial states already moved to the bounds' side."""
+    """The rows' bounds for ONE instance and choice, before scaling: lo, hi (m,) on the
+    rows, the free response of the initial states already moved to the bounds' side."""
     lim, d, T, dt = cfg.vehicle, cfg.dim, cfg.horizon, cfg.dt
     C = inst.start.shape[0]
     dv, df = margin / dt, margin * lim.mass / dt**2
     inf = jnp.inf
-    phi, _ = _response(cfg)
-    p0, v0 = inst.start[:, None, :d], inst.start[:, None, d:]
-    free_p = phi[None, 1:, 0, 0, None] * p0 + phi[None, 1:, 0, 1, None] * v0  # (C, T, d)
-    free_v = phi[None, 1:, 1, 1, None] * v0
+    free_p, free_v = _free(cfg, inst)
     steps = jnp.arange(1, T + 1)
     on = inst.active[:, None, None]
 
@@ -234,21 +240,23 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
         ftol = inst.formation_tolerance - margin
         rel = inst.formation[:, None] - (free_p - free_p[:1])
         limits["formation"] = (jnp.where(held, rel - ftol, -inf), jnp.where(held, rel + ftol, inf))
-    return (_flat(cfg, {k: lo for k, (lo, _) in limits.items()}), _flat(cfg, {k: hi for k, (_, hi) in limits.items()}))
+    return tuple(_flat(cfg, {k: b[n] for k, b in limits.items()}) for n in (0, 1))
 
 
-def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice, warm: Warm | None = None
-          ) -> tuple[jax.Array, Warm]:
+def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice, warm: Warm | None = None,
+          pull=0.0) -> tuple[jax.Array, Warm]:
     """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel Σ|f| (plus
     `solver.elastic`/2 |f|²) that keep every constraint the choice fixes `solver.margin`
     inside, as ADMM's iterate after `solver.iterations` steps (approximate: `residual`
-    decides whether the choice holds), and the iterate to continue from."""
+    decides whether the choice holds), and the iterate to continue from. pull () 1/m:
+    adds pull·Σ_t |p_t - goal|₁ to the cost, so that the plan gets as close to its goal
+    as early as the choice lets it (a surrogate of the arrival step, which an LP cannot
+    move; 0: the MILP's own cost)."""
     C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
     op = operator(cfg, C, solver)
     dtype = inst.start.dtype
     scale, k = jnp.asarray(op.scale, dtype), jnp.asarray(op.inverse, dtype)
-    lo, hi = bounds(cfg, inst, choice, solver.margin)
-    lo, hi = lo * scale, hi * scale
+    lo, hi = (b * scale for b in bounds(cfg, inst, choice, solver.margin))
     forward = lambda x: scale * _flat(cfg, rows(cfg, x.reshape(C, T, d)))
     x0 = jnp.zeros(C * T * d, dtype)
     backward = jax.linear_transpose(forward, x0)
@@ -256,8 +264,14 @@ def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice
     n_control = int(np.prod(shape))
     # the cost Σ|f| on the force rows z = scale·f, as the soft threshold of the z-step;
     # weight 1, not ε: with the arrival fixed that rescales the objective, not its argmin
-    fuel = jnp.zeros_like(scale).at[start : start + n_control].set(
+    weight = jnp.zeros_like(scale).at[start : start + n_control].set(
         jnp.repeat(inst.active, n_control // C) / scale[start : start + n_control])
+    # the pull on the position rows: weight pull / scale about the goal's row value
+    free = _free(cfg, inst)[0]
+    n_position = C * T * d
+    centre = jnp.zeros_like(scale).at[:n_position].set(
+        (jnp.broadcast_to(inst.goal[:, None], (C, T, d)) - free).reshape(-1) * scale[:n_position])
+    weight = weight.at[:n_position].set(pull * jnp.repeat(inst.active, n_position // C) / scale[:n_position])
     rho, sigma, alpha = solver.rho, solver.sigma, solver.relaxation
 
     def step(state, _):
@@ -265,7 +279,8 @@ def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice
         x_new = k @ (sigma * x + backward(rho * z - y)[0])
         z_relaxed = alpha * forward(x_new) + (1 - alpha) * z
         v = z_relaxed + y / rho
-        z_new = jnp.clip(jnp.sign(v) * jnp.maximum(jnp.abs(v) - fuel / rho, 0.0), lo, hi)
+        u = v - centre  # the prox of weight·|z - centre|, then the bounds
+        z_new = jnp.clip(centre + jnp.sign(u) * jnp.maximum(jnp.abs(u) - weight / rho, 0.0), lo, hi)
         return (alpha * x_new + (1 - alpha) * x, z_new, y + rho * (z_relaxed - z_new)), None
 
     if warm is None:

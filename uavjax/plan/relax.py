@@ -576,13 +576,9 @@ def relax(cfg: RelaxConfig, inst: Instance, key) -> Relaxed:
     return refine(cfg, inst, initial(cfg, inst, key))[0]
 
 
-def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, incumbent=None
-           ) -> tuple[Relaxed, jax.Array]:
-    """`relax` from given starts w (R, C, T, d) (a warm start: R = 1, the previous plan's
-    w) instead of the straight line and random via points, for the candidate arrival steps
-    `arrivals` (K, C) (default: `relax`'s): the best plan and its w (C, T, d). An
-    `incumbent` w (C, T, d) is a candidate as it is, not descended, and wins ties: a
-    re-plan keeps a plan that still holds rather than trade it for an equal one."""
+def descents(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None) -> jax.Array:
+    """Every descent of `refine`, unranked: w (R K, C, T, d) of each start w (R, C, T, d)
+    descended for each candidate arrival step (K, C) (default: `relax`'s)."""
     n = cfg.iterations
     frac = jnp.arange(n) / max(n - 1, 1)
     mus = cfg.penalty[0] * (cfg.penalty[1] / cfg.penalty[0]) ** frac
@@ -608,7 +604,17 @@ def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, i
         return jax.lax.scan(step, (w, opt.init(w)), (mus, taus))[0][0]
 
     ws = jax.vmap(lambda w: jax.vmap(lambda a: descend(w, a))(arrivals))(starts)  # (R, K, C, T, d)
-    ws = ws.reshape(-1, *ws.shape[2:])
+    return ws.reshape(-1, *ws.shape[2:])
+
+
+def refine(cfg: RelaxConfig, inst: Instance, starts: jax.Array, arrivals=None, incumbent=None
+           ) -> tuple[Relaxed, jax.Array]:
+    """`relax` from given starts w (R, C, T, d) (a warm start: R = 1, the previous plan's
+    w) instead of the straight line and random via points, for the candidate arrival steps
+    `arrivals` (K, C) (default: `relax`'s): the best plan and its w (C, T, d). An
+    `incumbent` w (C, T, d) is a candidate as it is, not descended, and wins ties: a
+    re-plan keeps a plan that still holds rather than trade it for an equal one."""
+    ws = descents(cfg, inst, starts, arrivals)
     if incumbent is not None:
         ws = jnp.concatenate([incumbent[None], ws])  # first: argmin keeps the first of equals
     parts = jax.vmap(lambda w: _result(cfg, inst, w))(ws)  # (R K, ...)
