@@ -5,7 +5,7 @@ defaults:
   - scenario: encounter
   - planner: relax
   - adsb: default
-  - tracking: cv
+  - tracking: imm
   - safety: default
   - _self_
 

@@ -20,6 +20,7 @@ def test_tracking_bench_matches_filterpy_and_reports_a_ratio(capsys):
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())
     assert float(fields["max_err_m"]) < 1e-3
+    assert float(fields["imm_max_err_m"]) < 1e-2 and float(fields["imm_ratio"]) > 0  # float32 vs filterpy's float64
 
 
 def test_eval_bench_reports_a_ratio(capsys):

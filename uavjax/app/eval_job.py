@@ -166,9 +166,9 @@ def run(cfg) -> dict:
                             cfg.plot_scenarios, cfg.resume, certification(cfg.verify))
 
 
-CHUNK_FORMAT = 5  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written;
+CHUNK_FORMAT = 6  # what a chunk file implies (2: the metric `reached_goal_step`; 3: its bundles are written;
 # 4: the metric `popup_warning`; 5: the metrics `closest_horizontal`,
-# `closest_vertical`, `well_clear_lost`)
+# `closest_vertical`, `well_clear_lost`; 6: the metric `turn_probability`)
 
 
 @dataclass(frozen=True)
@@ -375,6 +375,8 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         "extrapolation_rmse_10s_m": r["m_extrapolation_rmse"][:, 0],
         "extrapolation_rmse_30s_m": r["m_extrapolation_rmse"][:, 1],
         "rejected_reports": np.sum(r["m_rejected_reports"], axis=1),
+        "turning_tracks": np.sum(r["m_turn_probability"] > 0.5, axis=1),
+        "max_turn_probability": np.max(r["m_turn_probability"], axis=1, initial=0.0),
     }
     if "p_cost" in r:
         per["relax_cost"] = r["p_cost"]
@@ -456,6 +458,7 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "extrapolation_rmse_30s_m": _stat(r["m_extrapolation_rmse"][:, 1]),
         "adsb_source": setup.adsb.source,
         "rejected_reports_per_track": float(r["m_rejected_reports"].sum() / max(int(r["n_intruders"].sum()), 1)),
+        "turning_track_fraction": float((r["m_turn_probability"] > 0.5).sum() / max(int(r["n_intruders"].sum()), 1)),
         **({"relax_cost": _stat(r["p_cost"].astype(float)),
             "relax_violation": _stat(r["p_violation"].astype(float)),
             "relax_violation_free_fraction": float(np.mean(r["p_violation"] <= 1e-6)),
@@ -495,6 +498,8 @@ def print_summary(s: dict, console) -> None:
             t.add_row(f"tracking RMSE at {h} s (last report extrapolated)",
                       f"{kalman['mean']:.1f} m ({last['mean']:.1f} m)")
     t.add_row("reports rejected by the gate per track", f"{s['rejected_reports_per_track']:.2f}")
+    if s.get("turning_track_fraction"):
+        t.add_row("tracks the IMM saw turning (turn modes > 0.5 on average)", f"{100 * s['turning_track_fraction']:.1f} %")
     replay = s.get("replay")
     if replay:
         from ..sim.replay import left_out

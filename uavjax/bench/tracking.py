@@ -6,7 +6,11 @@ time-major, estimates only (`keep_cov=False`) and, reported beside it, with the
 covariance history kept. Reference: `filterpy.kalman.KalmanFilter` with the same F, Q, H, R and prior, one
 filter per track, predict then (if a report arrived) update at every step, storing x.
 filterpy is timed on a subset of scenarios and its rate scaled; both outputs are
-compared on that subset. Last line: ratio=… ours_per_s=… filterpy_per_s=… max_err_m=…
+compared on that subset. The same for the IMM (`tracking=imm`, its default modes):
+`track_batch` against filterpy's `IMMEstimator` with the same mode filters, switching
+matrix and prior (`kalman.imm_estimator`), one per track. Last line: ratio=…
+ours_per_s=… filterpy_per_s=… max_err_m=… imm_ratio=… imm_per_s=… imm_filterpy_per_s=…
+imm_max_err_m=…
 
     python -m uavjax.bench.tracking [--scenarios 10000] [--reference 100]
 """
@@ -106,6 +110,39 @@ def main(argv=None):
     ref_per_s = m / ref_s
     max_err = float(np.max(np.abs(estimates[:m] - ref)))
 
+    # the IMM, both sides without the innovation gate
+    from uavjax.sim.kalman import imm_estimator, imm_step
+
+    imm_cfg = TrackerConfig(model="imm", gate=0.0)
+    imm_model = axis_models(imm_cfg, scen_cfg.dt, adsb.pos_sigma(dim), adsb.vel_sigma(dim))
+    run_imm = lambda: jax.block_until_ready(
+        track_batch(imm_cfg, imm_model, reports.pos, reports.vel, reports.received, keep_cov=False))
+    t0 = time.perf_counter()
+    run_imm()
+    imm_compile_s = time.perf_counter() - t0
+    imm_runs = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        imm_est = run_imm()
+        imm_runs.append(time.perf_counter() - t0)
+    imm_estimates = np.moveaxis(np.asarray(imm_est.position), 0, 2)  # (n, I, T, d)
+    m_imm = max(1, m // 4)  # filterpy's IMM runs a filter per mode: a quarter of the subset
+    imm_ref = np.zeros((m_imm, n_int, T, dim))
+    P0_axis = np.asarray(prior_cov(imm_cfg))
+    t0 = time.perf_counter()
+    for i in range(m_imm):
+        for j in range(n_int):
+            got = rec[i, j]
+            est = imm_estimator(imm_model, P0_axis, pos[i, j, np.argmax(got)] if got.any() else np.zeros(dim), True)
+            for t in range(T):
+                z = np.concatenate([pos[i, j, t, :2], vel[i, j, t, :2], pos[i, j, t, 2:], vel[i, j, t, 2:]])
+                imm_step(est, z if got[t] else None)
+                imm_ref[i, j, t] = est.x[[0, 1, 4][:dim]]
+    imm_ref_s = time.perf_counter() - t0
+    imm_per_s = n / min(imm_runs)
+    imm_ref_per_s = m_imm / imm_ref_s
+    imm_err = float(np.max(np.abs(imm_estimates[:m_imm] - imm_ref)))
+
     ours_s, compile_s = timings[False]
     ours_per_s = n / ours_s
     cov_per_s = n / timings[True][0]
@@ -114,9 +151,13 @@ def main(argv=None):
     print(f"ours with covariance history: {timings[True][0] * 1e3:.1f} ms ({cov_per_s:,.0f} scenarios/s)")
     print(f"filterpy: {m} scenarios in {ref_s:.2f} s ({ref_per_s:,.1f} scenarios/s)")
     print(f"max |ours - filterpy| position estimate: {max_err:.2e} m (float32 vs float64)")
+    print(f"IMM ({imm_model.n_modes} modes): ours {min(imm_runs) * 1e3:.1f} ms ({imm_per_s:,.0f} scenarios/s; "
+          f"compile {imm_compile_s:.1f} s); filterpy IMMEstimator: {m_imm} scenarios in {imm_ref_s:.2f} s "
+          f"({imm_ref_per_s:,.2f} scenarios/s); max |ours - filterpy| {imm_err:.2e} m")
     print(
         f"ratio={ours_per_s / ref_per_s:.1f} ours_per_s={ours_per_s:.0f} filterpy_per_s={ref_per_s:.1f} "
-        f"max_err_m={max_err:.2e} ours_cov_per_s={cov_per_s:.0f}"
+        f"max_err_m={max_err:.2e} ours_cov_per_s={cov_per_s:.0f} imm_ratio={imm_per_s / imm_ref_per_s:.1f} "
+        f"imm_per_s={imm_per_s:.0f} imm_filterpy_per_s={imm_ref_per_s:.2f} imm_max_err_m={imm_err:.2e}"
     )
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 import verify
 
+from ..sim import imm
 from ..sim.dynamics import Trajectory
 from ..sim.safety import SafetyConfig
 from ..sim.scenario import Scenario, ScenarioConfig
@@ -28,11 +29,15 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
     the box `half_size` (() or (d,) m) + 2σ of the predicted position, swept over the steps within
-    every/2 of each plan step (`swept`). Pure JAX (it runs inside the planner; `step` may
+    every/2 of each plan step (`swept`). An IMM track's boxes are its modes' mixture: the
+    mean path and its 2σ, the modes' spread included (`imm.forecast`). Pure JAX (it runs inside the planner; `step` may
     be traced).
     """
     if track_.cov is None:
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
+    if track_.mode_probability is not None:  # an IMM track: its modes' mixture (`imm.forecast`)
+        centre, sigma = imm.forecast(model, track_, step, n_steps)
+        return swept(centre, jnp.asarray(half_size) + 2.0 * sigma, every)
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
     centre, half = means[..., 0], jnp.asarray(half_size) + 2.0 * position_sigma(covs)

@@ -56,17 +56,22 @@ def adsb_keys(setup: Setup, key, index):
     return jax.random.split(jax.random.fold_in(k_adsb, index), setup.scenario.max_intruders)
 
 
+def reports_of(setup: Setup, scenario: Scenario, key, index) -> Reports:
+    """The ADS-B reports of ONE scenario, time-major (T+1, I, ...): the recording's own
+    (`adsb.source=recorded`) or drawn from the run's streams of scenario `index`."""
+    if setup.adsb.source == "recorded":
+        return recorded_reports(scenario.intruder, scenario.intruder_reported)
+    noise = scenario.report_noise  # (T+1, I, 2, d) when the scenario carries its own draws
+    one = lambda k, x, e: sample_reports(k, setup.adsb, setup.scenario.dt, x, e)
+    keys = adsb_keys(setup, key, index)
+    return jax.vmap(one, in_axes=(0, 1, None if noise is None else 1), out_axes=1)(keys, scenario.intruder, noise)
+
+
 def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     """Evaluate ONE given scenario (e.g. a hand-built encounter) as scenario `index` of
     the run with root `key`: its ADS-B reports, tracks and plan draw on the run's streams."""
     cfg = setup.scenario
-    keys = adsb_keys(setup, key, index)
-    if setup.adsb.source == "recorded":
-        reports = recorded_reports(scenario.intruder, scenario.intruder_reported)
-    else:
-        noise = scenario.report_noise  # (T+1, I, 2, d) when the scenario carries its own draws
-        one = lambda k, x, e: sample_reports(k, setup.adsb, cfg.dt, x, e)
-        reports = jax.vmap(one, in_axes=(0, 1, None if noise is None else 1), out_axes=1)(keys, scenario.intruder, noise)
+    reports = reports_of(setup, scenario, key, index)
     model = setup.axis_model()
     tracks = track(setup.tracking, model, reports.pos, reports.vel, reports.received)
     fused = reports.received & ~tracks.rejected  # what the innovation gate let in

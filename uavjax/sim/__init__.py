@@ -1,5 +1,6 @@
 """The batched world: encounter sampling (recordings placed for it by `replay`), ADS-B
-reports, vehicle dynamics, intruder tracking, the safety metrics and conflict detection
+reports, vehicle dynamics, intruder tracking (a Kalman filter, or the interacting
+multiple model of `imm`), the safety metrics and conflict detection
 over a recording (`traffic`), plus
 `Setup` (what one run is), which every wing imports.
 
@@ -17,6 +18,7 @@ __getattr__, __dir__, __all__ = exports(__name__, {
     ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "recorded_reports",
               "sample_reports"),
     ".dynamics": ("Trajectory", "VehicleLimits", "discretize", "rollout"),
+    ".imm": ("ImmModel",),
     ".replay": ("ReplayTraffic", "replay_traffic"),
     ".safety": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
     ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),

@@ -39,3 +39,46 @@ def forecast(kf: KalmanFilter, steps: int) -> tuple[np.ndarray, np.ndarray]:
         covs.append(P.copy())
         x, P = kf.F @ x, kf.F @ P @ kf.F.T + kf.Q
     return np.array(means), np.array(covs)
+
+
+def imm_estimator(model, prior_cov, first_report, use_velocity: bool):
+    """filterpy's `IMMEstimator` with the modes of an `imm.ImmModel` on the full state
+    [px, py, vx, vy(, pz, vz)] (the vertical CV in every mode), started like
+    `tracking.track`: at the first report (d,) with zero velocity, the per-axis prior
+    `prior_cov` (2, 2) on every axis. It reports position, and velocity with `use_velocity`."""
+    from filterpy.kalman import IMMEstimator
+
+    dim = len(first_report)
+    n = 4 + 2 * (dim == 3)
+    P0 = np.asarray(prior_cov, float)
+    H = list(range(4 if use_velocity else 2)) + ([4, 5] if use_velocity else [4]) * (dim == 3)
+    R = list(np.asarray(model.R, float))
+    if dim == 3:
+        R += list(np.diag(np.asarray(model.vertical.R[0], float)))
+    filters = []
+    for j in range(model.n_modes):
+        F, Q, P = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+        F[:4, :4], Q[:4, :4] = model.F[j], model.Q[j]
+        for axis in ([0, 2], [1, 3]) + (([4, 5],) if dim == 3 else ()):
+            P[np.ix_(axis, axis)] = P0
+        if dim == 3:
+            F[4:, 4:], Q[4:, 4:] = model.vertical.F, np.asarray(model.vertical.Q[0], float)
+        kf = KalmanFilter(dim_x=n, dim_z=len(H))
+        kf.F, kf.Q, kf.P, kf.H, kf.R = F, Q, P, np.eye(n)[H], np.diag(R)
+        p = np.asarray(first_report, float)
+        kf.x = np.concatenate([p[:2], [0.0, 0.0]] + ([[p[2], 0.0]] if dim == 3 else []))
+        filters.append(kf)
+    return IMMEstimator(filters, np.array(model.initial), np.array(model.switching))
+
+
+def imm_step(est, report=None):
+    """One step of `imm_estimator`: predict, then update with `report` (the measurement
+    vector) or, where none came, take the predicted mode probabilities (predict-only, as
+    `imm.track` does; filterpy would otherwise keep the last posterior's)."""
+    est.predict()
+    if report is not None:
+        est.update(report)
+    else:
+        est.mu = est.cbar.copy()
+        est._compute_mixing_probabilities()
+        est._compute_state_estimate()

@@ -84,7 +84,10 @@ class Metrics:
     look-ahead in the horizon); extrapolation_rmse: (..., 2) m, the same for the last
     report extrapolated with its own velocity (the baseline a filter must beat);
     rejected_reports: (..., I) reports of each intruder the tracker's innovation gate
-    rejected (0 where none exists).
+    rejected (0 where none exists); turn_probability: (..., I) an IMM tracker's total
+    probability of its turn modes averaged over the track's established steps (a turning
+    intruder shows as one near 1; 0 for a tracker without turn modes, and where no
+    intruder or no established track exists).
     """
 
     min_horizontal: jax.Array
@@ -105,6 +108,19 @@ class Metrics:
     track_rmse: jax.Array
     extrapolation_rmse: jax.Array
     rejected_reports: jax.Array
+    turn_probability: jax.Array
+
+
+def _turn_probability(model, track: Track, reports: Reports, scenario: Scenario, established_after: int):
+    """(I,) the turn modes' probability averaged over each established track's steps."""
+    if track.mode_probability is None:
+        return jnp.zeros(scenario.intruder_active.shape)
+    turning = jnp.asarray([w != 0 for w in model.turn_rates])
+    p_turn = jnp.sum(jnp.where(turning, track.mode_probability, 0.0), -1)  # (T+1, I)
+    fused = reports.received if track.rejected is None else reports.received & ~track.rejected
+    established = (jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after) & scenario.intruder_active
+    count = jnp.sum(established, 0)
+    return jnp.where(count > 0, jnp.sum(jnp.where(established, p_turn, 0.0), 0) / jnp.maximum(count, 1), 0.0)
 
 
 def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
@@ -173,16 +189,17 @@ def _encounters(cfg: ScenarioConfig, safety: SafetyConfig, scenario: Scenario, p
     return lowest, (h2_at, v_at, lost), n_nmac, n_wcv
 
 
-def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports: Reports, truth_at,
-                     dim: int, dt: float, lookahead: float, established_after: int, turn_steps: int):
-    """() m each: the RMSE of the position the tracker predicts `lookahead` s ahead, and of
-    the last report extrapolated with its own velocity to the same instant, from every
-    step of an established track of an active intruder to a step `truth_at` (T+1, I)
-    marks; NaN when there is none in the horizon."""
+def predictions(model: AxisModel, track: Track, scenario: Scenario, reports: Reports, truth_at,
+                dim: int, dt: float, lookahead: float, established_after: int, turn_steps: int):
+    """The positions predicted `lookahead` s ahead from every step, and where they count:
+    (scored (T+1-n, I) bool, the tracker's (T+1-n, I, d) m, the last report extrapolated
+    with its own velocity to the same instant (same shape), the truth then (same shape)),
+    n = lookahead / dt steps; scored: an established track of an active intruder, to a step
+    `truth_at` (T+1, I) marks. None when the look-ahead passes the horizon."""
     steps = int(round(lookahead / dt))
     n = scenario.intruder.shape[0]
     if steps >= n:
-        return jnp.nan, jnp.nan
+        return None
     fused = reports.received if track.rejected is None else reports.received & ~track.rejected
     established = jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after
     ok = (established & scenario.intruder_active[None])[: n - steps] & truth_at[steps:]
@@ -192,6 +209,16 @@ def _tracking_errors(model: AxisModel, track: Track, scenario: Scenario, reports
     last = jax.lax.cummax(jnp.where(reports.received, step, 0), axis=0)  # the latest report's step
     take = lambda a: jnp.take_along_axis(a, last[..., None], axis=0)
     extrapolated = (take(reports.pos) + ((step + steps - last) * dt)[..., None] * take(reports.vel))[: n - steps]
+    return ok, kalman, extrapolated, truth
+
+
+def _tracking_errors(*args):
+    """() m each: the RMSE of the tracker's and of the extrapolated last report's
+    `predictions`; NaN when none counts."""
+    out = predictions(*args)
+    if out is None:
+        return jnp.nan, jnp.nan
+    ok, kalman, extrapolated, truth = out
 
     def rmse(predicted):
         err2 = jnp.where(ok, jnp.sum((predicted - truth) ** 2, -1), 0.0)
@@ -268,4 +295,5 @@ def evaluate(
         extrapolation_rmse=jnp.stack([e[1] for e in errors]),
         rejected_reports=jnp.zeros(scenario.intruder_active.shape, jnp.int32) if track.rejected is None else
         jnp.where(scenario.intruder_active, jnp.sum(track.rejected, 0), 0),
+        turn_probability=_turn_probability(model, track, reports, scenario, established_after),
     )

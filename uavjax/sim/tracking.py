@@ -16,10 +16,13 @@ cancellation-free form, so they stay positive definite.
 Predictions follow the turn the filtered heading shows over the last
 `TrackerConfig.turn_window` s (`turn_rates`, `turn_path`; docs/models.md, "Turn-aware
 prediction"). Everything is time-major, (T, ..., d), like `Scenario.intruder`.
+Model "imm" (`uavjax.sim.imm`) mixes a CV mode with coordinated turns; `track`,
+`axis_models` and `lookahead_position` hand it over.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -28,15 +31,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-MODELS = ("cv", "ca")
+MODELS = ("cv", "ca", "imm")
 
 
 @dataclass(frozen=True)
 class TrackerConfig:
     """Static tracker settings.
 
-    model: "cv" or "ca"; accel_psd_h / accel_psd_v: process-noise spectral density
-    (m²/s³ for CV, m²/s⁵ for CA) horizontally / vertically; use_velocity: fuse the
+    model: "cv", "ca" or "imm" (the interacting multiple model of `uavjax.sim.imm`: a
+    constant-velocity mode and coordinated turns at `turn_rates_deg`); accel_psd_h /
+    accel_psd_v: process-noise spectral density (m²/s³ for CV and IMM, m²/s⁵ for CA)
+    horizontally / vertically; use_velocity: fuse the
     reported velocity too; init_*_sigma: prior standard deviations (m, m/s, m/s²)
     about the first received report; established_after: reports before a track counts;
     gate: the probability with which a report that fits the model passes the innovation
@@ -48,6 +53,13 @@ class TrackerConfig:
     turn_window s: predict along a coordinated turn at the turn rate the filtered heading
     shows over the last `turn_window` s (`turn_rates`, `turn_path`; the CA model's
     acceleration is then not extrapolated); 0: predict with the model's own transition.
+    IMM only (its forecast is its modes' mixture; `turn_window` does not apply):
+    turn_rates_deg °/s, one mode per rate, counter-clockwise seen from above (0: constant
+    velocity); mode_stay, the probability per filter step of staying in a mode, the rest
+    spread evenly over the others, or switching, the whole matrix row-major (M·M entries,
+    π_ij = P(mode j next | mode i now)); mode_accel_psd m²/s³, each mode's horizontal
+    process noise (empty: accel_psd_h for every mode); initial_modes, a new track's mode
+    probabilities (empty: uniform).
     """
 
     model: str = "cv"
@@ -61,10 +73,32 @@ class TrackerConfig:
     gate: float = 0.9999
     gate_reset: int = 1
     turn_window: float = 10.0
+    turn_rates_deg: tuple[float, ...] = (0.0, 1.5, -1.5, 3.0, -3.0)
+    mode_stay: float = 0.99
+    switching: tuple[float, ...] = ()
+    mode_accel_psd: tuple[float, ...] = ()
+    initial_modes: tuple[float, ...] = ()
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise ValueError(f"tracking.model: must be one of {MODELS}, got {self.model!r}")
+        M = len(self.turn_rates_deg)
+        if M < 1:
+            raise ValueError("tracking.turn_rates_deg: the IMM needs at least one mode, got ()")
+        if not 0 < self.mode_stay <= 1:
+            raise ValueError(f"tracking.mode_stay: must be a probability in (0, 1], got {self.mode_stay!r}")
+        for name, size in (("switching", M * M), ("mode_accel_psd", M), ("initial_modes", M)):
+            v = getattr(self, name)
+            if v and len(v) != size:
+                raise ValueError(f"tracking.{name}: needs {size} entries for the {M} modes of turn_rates_deg, "
+                                 f"got {len(v)}")
+            if any(not x >= 0 for x in v):
+                raise ValueError(f"tracking.{name}: entries must be >= 0, got {tuple(v)}")
+        for name, rows in (("switching", self.switching_rows()), ("initial_modes", (self.initial_modes,))):
+            if getattr(self, name) and any(abs(sum(r) - 1) > 1e-9 for r in rows):
+                raise ValueError(f"tracking.{name}: each row of probabilities must sum to 1, got {tuple(rows)}")
+        if any(not x > 0 for x in self.mode_accel_psd):
+            raise ValueError(f"tracking.mode_accel_psd: must be > 0, got {self.mode_accel_psd}")
         if not 0 <= self.gate < 1:
             raise ValueError(f"tracking.gate: must be a probability in [0, 1) (0: no gate), got {self.gate!r}")
         if not self.turn_window >= 0:
@@ -78,7 +112,21 @@ class TrackerConfig:
     @property
     def order(self) -> int:
         """States per axis k: 2 (p, v) or 3 (p, v, a)."""
-        return 2 if self.model == "cv" else 3
+        return 3 if self.model == "ca" else 2
+
+    def switching_rows(self) -> tuple[tuple[float, ...], ...]:
+        """The IMM's switching matrix π (M, M) as rows."""
+        M = len(self.turn_rates_deg)
+        if self.switching:
+            return tuple(tuple(self.switching[i * M:(i + 1) * M]) for i in range(M))
+        if M == 1:
+            return ((1.0,),)
+        off = (1 - self.mode_stay) / (M - 1)
+        return tuple(tuple(self.mode_stay if i == j else off for j in range(M)) for i in range(M))
+
+    def cv_part(self) -> "TrackerConfig":
+        """The constant-velocity filter with these noises (the IMM's vertical)."""
+        return dataclasses.replace(self, model="cv")
 
     def turn_steps(self, dt: float) -> int:
         """The turn window in filter steps of dt s (0: the model's own prediction)."""
@@ -146,7 +194,10 @@ class Track:
     position: (T, ..., d) m; velocity: (T, ..., d) m/s; acceleration: (T, ..., d) m/s²
     for the CA model, else None; cov: (T, ..., d, k, k) per-axis covariance of
     [p, v(, a)], None when the filter ran without keeping it; rejected: (T, ...) bool,
-    the received reports the innovation gate kept out.
+    the received reports the innovation gate kept out. IMM only (else None):
+    mode_probability (T, ..., M) each step's posterior mode probabilities; mode_mean
+    (T, ..., M, 4) [px, py, vx, vy] m, m/s and mode_cov (T, ..., M, 4, 4) the modes'
+    horizontal estimates (with the covariance history).
     """
 
     position: jax.Array
@@ -154,6 +205,9 @@ class Track:
     acceleration: jax.Array | None = None
     cov: jax.Array | None = None
     rejected: jax.Array | None = None
+    mode_probability: jax.Array | None = None
+    mode_mean: jax.Array | None = None
+    mode_cov: jax.Array | None = None
 
     @property
     def mean(self) -> jax.Array:
@@ -179,11 +233,16 @@ def transition(order: int, dt: float, q: float):
     return F, Q
 
 
-def axis_models(cfg: TrackerConfig, dt: float, pos_sigma, vel_sigma) -> AxisModel:
-    """The per-axis models stacked over d axes (leading axis d).
+def axis_models(cfg: TrackerConfig, dt: float, pos_sigma, vel_sigma):
+    """The tracker's model: the per-axis models stacked over d axes (leading axis d), or
+    for model "imm" its `imm.ImmModel`.
 
     pos_sigma, vel_sigma: (d,) report noise std per axis (m, m/s), from the ADS-B model.
     """
+    if cfg.model == "imm":
+        from . import imm
+
+        return imm.model(cfg, dt, pos_sigma, vel_sigma)
     pos_sigma = jnp.asarray(pos_sigma)
     vel_sigma = jnp.asarray(vel_sigma)
     dim = pos_sigma.shape[0]
@@ -231,9 +290,20 @@ def _add(a, b):
 
 
 def _inverse(s):
-    """Inverse of a 1x1 or 2x2 SPD matrix in closed form."""
+    """Inverse of a 1x1 or 2x2 SPD matrix in closed form, of a 4x4 one blockwise (its
+    2x2 blocks and their Schur complement)."""
     if len(s) == 1:
         return [[1.0 / s[0][0]]]
+    if len(s) == 4:
+        A, B = [r[:2] for r in s[:2]], [r[2:] for r in s[:2]]
+        C, D = [r[:2] for r in s[2:]], [r[2:] for r in s[2:]]
+        A_inv = _inverse(A)
+        AB = _matmul(A_inv, B)
+        schur_inv = _inverse(_add(D, [[-v for v in r] for r in _matmul(C, AB)]))
+        top_right = [[-v for v in r] for r in _matmul(AB, schur_inv)]
+        top_left = _add(A_inv, [[-v for v in r] for r in _matmul(top_right, _matmul(C, A_inv))])
+        bottom_left = _transpose(top_right)  # s is symmetric
+        return [a + b for a, b in zip(top_left, top_right)] + [a + b for a, b in zip(bottom_left, schur_inv)]
     det = s[0][0] * s[1][1] - s[0][1] * s[1][0]
     inv_det = 1.0 / det
     return [[s[1][1] * inv_det, -s[0][1] * inv_det], [-s[1][0] * inv_det, s[0][0] * inv_det]]
@@ -321,8 +391,12 @@ def track(cfg: TrackerConfig, model: AxisModel, pos, vel, received, keep_cov: bo
     One `lax.scan` over time; every quantity is a contiguous array over the batch and
     every product elementwise, so XLA fuses each step into a few loops. x and y have
     equal noise and the same reports, and the covariance recursion does not depend on
-    the data, so they share one covariance and gain exactly.
+    the data, so they share one covariance and gain exactly. Model "imm": `imm.track`.
     """
+    if cfg.model == "imm":
+        from . import imm
+
+        return imm.track(cfg, model, pos, vel, received, keep_cov)
     dim, k = pos.shape[-1], cfg.order
     batch = pos.shape[1:-1]
     seen = jnp.any(received, axis=0)[..., None]
@@ -412,7 +486,12 @@ def position_sigma(cov) -> jax.Array:
 def lookahead_position(model: AxisModel, track_: Track, steps: int, turn_steps: int = 0) -> jax.Array:
     """Position predicted `steps` ahead from every filtered estimate, p + v τ (+ a τ²/2)
     with τ = steps · dt (row 0 of F^steps), or with `turn_steps` > 0 along the turn of
-    `turn_path` at the rate of `turn_rates`: (T, ..., d) m."""
+    `turn_path` at the rate of `turn_rates`; an IMM track's, its modes' mixture
+    (`imm.ahead`): (T, ..., d) m."""
+    if track_.mode_probability is not None:
+        from . import imm
+
+        return imm.ahead(model, track_, steps)[0]
     if turn_steps:
         return turn_ahead(track_.position, track_.velocity, turn_rates(track_, turn_steps, model.dt), steps, model.dt)
     tau = steps * model.dt
