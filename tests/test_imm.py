@@ -206,3 +206,16 @@ def test_eval_with_the_imm_shows_turning_intruders_in_their_turn_probability():
     assert p.shape == turning.shape and np.all((p >= 0) & (p <= 1))
     assert p[turning].mean() > 0.6 and p[~turning].mean() < 0.3
     assert np.all(np.isfinite(out.metrics.track_rmse))
+
+
+def test_a_batch_filtered_in_blocks_is_the_batch_filtered_whole(monkeypatch):
+    cfg = TrackerConfig(model="imm")
+    model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
+    rng = np.random.default_rng(7)
+    data = [turning_reports(rng, 12, 3, 0.2) for _ in range(7)]
+    pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data], 1)) for i in range(3))
+    whole = track(cfg, model, pos, vel, rec)
+    monkeypatch.setattr(imm, "BLOCK", 3)  # 7 tracks in 3 blocks of 3, the last padded
+    blocked = track(cfg, model, pos, vel, rec)
+    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(blocked)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)

@@ -11,7 +11,7 @@ fraction of true positions inside the predicted 2σ box (every axis) and the box
 median width (horizontal, 4σ). Last line: ratio=<the smallest over the synthetic cells
 of (best other RMSE / IMM's)> cells=… imm_10s=… imm_30s=… (the default family's).
 
-    python -m uavjax.bench.prediction [--n 1024] [--chunk 256] [--recording FILE.csv]
+    python -m uavjax.bench.prediction [--n 1024] [--chunk 256] [--recording FILE.csv] [--plot FILE.png]
 """
 
 from __future__ import annotations
@@ -105,11 +105,35 @@ def cv_sigma(model, est, steps: int):
     return jnp.sqrt(c[..., 0, 0] + 2 * tau * c[..., 0, 1] + tau**2 * c[..., 1, 1] + q * tau**3 / 3)
 
 
+def plot(path: str, table: dict) -> None:
+    """Bars of RMSE per predictor, one group per (family, look-ahead), log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    cells = list(table)
+    fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(cells)), 4))
+    x, width = np.arange(len(cells)), 0.8 / len(PREDICTORS)
+    labels = {"cv": "constant velocity", "turn": "turn window", "last": "last report", "imm": "IMM"}
+    for k, name in enumerate(PREDICTORS):
+        ax.bar(x + (k - 1.5) * width, [table[c][name] for c in cells], width, label=labels[name])
+    ax.set_xticks(x, [f"{f}\n{h:.0f} s" for f, h in cells], fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("prediction RMSE (m)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1024, help="scenarios per family")
     parser.add_argument("--chunk", type=int, default=256)
     parser.add_argument("--recording", default=None, help="a recorded track file (CSV) for the replay cells")
+    parser.add_argument("--plot", default=None, help="write the RMSE per family and look-ahead as a bar chart")
     args = parser.parse_args(argv)
 
     import jax
@@ -141,6 +165,7 @@ def main(argv=None):
             rows[family] = (synthetic, acc)
     elapsed = time.perf_counter() - t0
 
+    table = {}
     print(f"backend={jax.default_backend()} n={args.n} per family; RMSE m pooled over every scored point "
           f"(2σ box coverage, median 4σ width m)")
     worst, cells = np.inf, 0
@@ -149,6 +174,7 @@ def main(argv=None):
             if ("imm", horizon) not in acc:
                 continue
             rmse = {k: np.sqrt(acc[(k, horizon)][0] / max(acc[(k, horizon)][1], 1)) for k in PREDICTORS}
+            table[(family, horizon)] = rmse
             cover = {k: (acc[(k, horizon)][2] / max(acc[(k, horizon)][1], 1),
                          float(np.median(np.concatenate(acc[(k, horizon)][3])))) for k in ("cv", "imm")}
             line = " ".join(f"{k}={rmse[k]:.1f}" for k in PREDICTORS)
@@ -161,6 +187,8 @@ def main(argv=None):
     enc = rows["encounter"][1]
     imm = {h: np.sqrt(enc[("imm", h)][0] / max(enc[("imm", h)][1], 1)) for h in (10.0, 30.0)}
     print(f"({elapsed:.0f} s)")
+    if args.plot:
+        plot(args.plot, table)
     print(f"ratio={worst:.3f} cells={cells} imm_10s={imm[10.0]:.1f} imm_30s={imm[30.0]:.1f} "
           f"imm_coverage_10s={enc[('imm', 10.0)][2] / enc[('imm', 10.0)][1]:.3f} "
           f"imm_coverage_30s={enc[('imm', 30.0)][2] / enc[('imm', 30.0)][1]:.3f} n={args.n}")

@@ -319,6 +319,10 @@ def track(cfg, model: ImmModel, pos, vel, received, keep_cov: bool = True) -> Tr
     `ahead` predict from."""
     T, batch, dim = pos.shape[0], pos.shape[1:-1], pos.shape[-1]
     B = math.prod(batch)
+    if B <= BLOCK:
+        flat = lambda a: a.reshape(T, B, *a.shape[1 + len(batch):])
+        out = _track_flat(cfg, model, flat(pos), flat(vel), flat(received), keep_cov)
+        return Track(**{k: v.reshape(T, *batch, *v.shape[2:]) for k, v in out.items()})
     blocks = -(-B // BLOCK)
     size = -(-B // blocks)  # tracks per block: the batch in the fewest blocks of at most BLOCK
 
