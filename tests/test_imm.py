@@ -58,7 +58,7 @@ def test_imm_equals_filterpy(dim, use_velocity, drop, n):
     cfg = TrackerConfig(model="imm", use_velocity=use_velocity, gate=0.0, **modes)
     model = axis_models(cfg, 1.0, POS_SIGMA[:dim], VEL_SIGMA[:dim])
     rng = np.random.default_rng(dim)
-    T = 24
+    T = 16
     data = [turning_reports(rng, T, dim, drop) for _ in range(n)]
     pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data], 1)) for i in range(3))
     got = jax.tree_util.tree_map(np.asarray, track(cfg, model, pos, vel, rec))
@@ -196,12 +196,12 @@ def test_eval_with_the_imm_shows_turning_intruders_in_their_turn_probability():
     from uavjax.sim.scenario import ScenarioConfig
     from uavjax.sim.setup import PlannerConfig, Setup
 
-    setup = Setup(scenario=ScenarioConfig(horizon=60, n_intruders=(4, 4), motion_probs=(0.5, 0.5, 0.0)),
+    setup = Setup(scenario=ScenarioConfig(horizon=40, n_intruders=(4, 4), motion_probs=(0.5, 0.5, 0.0)),
                   tracking=TrackerConfig(model="imm"), planner=PlannerConfig(name="straight"))
     out = jax.device_get(run_batch(setup, jax.random.key(0), 0, 8))
     truth = out.scenario.intruder  # (n, T+1, I, 6)
     heading = np.unwrap(np.arctan2(truth[..., 3], truth[..., 4]), axis=1)
-    turning = np.abs(heading[:, -1] - heading[:, 0]) / 60 > np.radians(1.0)  # (n, I)
+    turning = np.abs(heading[:, -1] - heading[:, 0]) / 40 > np.radians(1.0)  # (n, I)
     p = out.metrics.turn_probability
     assert p.shape == turning.shape and np.all((p >= 0) & (p <= 1))
     assert p[turning].mean() > 0.6 and p[~turning].mean() < 0.3

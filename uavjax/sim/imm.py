@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tracking import (
+from .linear import (
     AxisModel,
     Track,
     _const,
@@ -107,15 +107,15 @@ def model(cfg, dt: float, pos_sigma, vel_sigma) -> ImmModel:
     """The IMM of `cfg` (a `TrackerConfig` with model "imm") on a filter step of dt s.
 
     pos_sigma, vel_sigma: (d,) report noise std per axis (m, m/s), from the ADS-B model."""
-    from .tracking import axis_models  # the vertical is tracking's own CV axis (a call-time import: tracking hands imm over)
-
     pos_sigma, vel_sigma = jnp.asarray(pos_sigma), jnp.asarray(vel_sigma)
     dim = pos_sigma.shape[0]
     var = [pos_sigma[0] ** 2] * 2 + ([vel_sigma[0] ** 2] * 2 if cfg.use_velocity else [])
     vertical = None
-    if dim == 3:
-        cv = axis_models(cfg.cv_part(), dt, pos_sigma, vel_sigma)
-        vertical = AxisModel(Q=cv.Q[2:], R=cv.R[2:], order=2, dt=float(dt))
+    if dim == 3:  # the plain filter's CV axis (`tracking.axis_models`)
+        _, q1 = transition(2, dt, 1.0)
+        r = [pos_sigma[2] ** 2] + ([vel_sigma[2] ** 2] if cfg.use_velocity else [])
+        vertical = AxisModel(Q=jnp.asarray(cfg.accel_psd_v * q1)[None], R=jnp.diag(jnp.stack(r))[None], order=2,
+                             dt=float(dt))
     M = len(cfg.turn_rates_deg)
     return ImmModel(
         R=jnp.stack(var), vertical=vertical, dt=float(dt),
