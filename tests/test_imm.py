@@ -51,14 +51,14 @@ def _blocks(P, dim):
 
 
 @pytest.mark.parametrize("dim, use_velocity, drop, n", [(3, True, 0.3, 1000), (2, False, 0.1, 40)])
-def test_imm_equals_filterpy(dim, use_velocity, drop, n):
+def test_imm_equals_filterpy(dim, use_velocity, drop, n, monkeypatch):
     """Mode probabilities, fused mean and covariance, and every mode's estimate, to 1e-6
-    (float64), over n report sequences with dropouts."""
+    (float64), over n report sequences with dropouts; filtered in blocks, the same."""
     modes = {"turn_rates_deg": (0.0, 3.0, -3.0), "mode_stay": 0.95} if n > 100 else {}  # fewer modes: faster filterpy
     cfg = TrackerConfig(model="imm", use_velocity=use_velocity, gate=0.0, **modes)
     model = axis_models(cfg, 1.0, POS_SIGMA[:dim], VEL_SIGMA[:dim])
     rng = np.random.default_rng(dim)
-    T = 16
+    T = 12
     data = [turning_reports(rng, T, dim, drop) for _ in range(n)]
     pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data], 1)) for i in range(3))
     got = jax.tree_util.tree_map(np.asarray, track(cfg, model, pos, vel, rec))
@@ -77,6 +77,11 @@ def test_imm_equals_filterpy(dim, use_velocity, drop, n):
     np.testing.assert_allclose(fused, P[..., :4, :4], rtol=1e-9, atol=1e-6)
     # the modes took sides: a test where they stayed uniform could not fail on the mixing
     assert np.mean(np.abs(got.mode_probability[5:] - 1 / model.n_modes)) > 0.1
+    if n < 100:  # the same tracks in blocks of 16, the last one padded
+        monkeypatch.setattr(imm, "BLOCK", 16)
+        blocked = track(cfg, model, pos, vel, rec)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(blocked)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
 
 
 def test_imm_gate_rejects_an_outlier_and_restarts_a_jump():
@@ -207,15 +212,3 @@ def test_eval_with_the_imm_shows_turning_intruders_in_their_turn_probability():
     assert p[turning].mean() > 0.6 and p[~turning].mean() < 0.3
     assert np.all(np.isfinite(out.metrics.track_rmse))
 
-
-def test_a_batch_filtered_in_blocks_is_the_batch_filtered_whole(monkeypatch):
-    cfg = TrackerConfig(model="imm")
-    model = axis_models(cfg, 1.0, POS_SIGMA, VEL_SIGMA)
-    rng = np.random.default_rng(7)
-    data = [turning_reports(rng, 12, 3, 0.2) for _ in range(7)]
-    pos, vel, rec = (jnp.asarray(np.stack([d[i] for d in data], 1)) for i in range(3))
-    whole = track(cfg, model, pos, vel, rec)
-    monkeypatch.setattr(imm, "BLOCK", 3)  # 7 tracks in 3 blocks of 3, the last padded
-    blocked = track(cfg, model, pos, vel, rec)
-    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(blocked)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)

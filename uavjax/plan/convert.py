@@ -30,8 +30,8 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
     the box `half_size` (() or (d,) m) + 2σ of the predicted position, swept over the steps within
     every/2 of each plan step (`swept`). An IMM track's boxes are its modes' mixture: the
-    mean path and its 2σ, the modes' spread included (`imm.forecast`). Pure JAX (it runs inside the planner; `step` may
-    be traced).
+    mean path and its 2σ, the modes' spread included (`imm.forecast`). Pure JAX (it runs
+    inside the planner; `step` may be traced).
     """
     if track_.cov is None:
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")

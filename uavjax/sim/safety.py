@@ -117,10 +117,15 @@ def _turn_probability(model, track: Track, reports: Reports, scenario: Scenario,
         return jnp.zeros(scenario.intruder_active.shape)
     turning = jnp.asarray([w != 0 for w in model.turn_rates])
     p_turn = jnp.sum(jnp.where(turning, track.mode_probability, 0.0), -1)  # (T+1, I)
-    fused = reports.received if track.rejected is None else reports.received & ~track.rejected
-    established = (jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after) & scenario.intruder_active
+    established = _established(track, reports, established_after) & scenario.intruder_active
     count = jnp.sum(established, 0)
     return jnp.where(count > 0, jnp.sum(jnp.where(established, p_turn, 0.0), 0) / jnp.maximum(count, 1), 0.0)
+
+
+def _established(track: Track, reports: Reports, established_after: int):
+    """(T+1, I) bool: the track has fused `established_after` reports by then."""
+    fused = reports.received if track.rejected is None else reports.received & ~track.rejected
+    return jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after
 
 
 def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
@@ -200,8 +205,7 @@ def predictions(model: AxisModel, track: Track, scenario: Scenario, reports: Rep
     n = scenario.intruder.shape[0]
     if steps >= n:
         return None
-    fused = reports.received if track.rejected is None else reports.received & ~track.rejected
-    established = jnp.cumsum(fused.astype(jnp.int32), axis=0) >= established_after
+    established = _established(track, reports, established_after)
     ok = (established & scenario.intruder_active[None])[: n - steps] & truth_at[steps:]
     truth = scenario.intruder[steps:, :, :dim]
     kalman = lookahead_position(model, track, steps, turn_steps)[: n - steps]
