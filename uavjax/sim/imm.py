@@ -40,6 +40,7 @@ from .linear import (
     AxisModel,
     Track,
     _const,
+    _diagonal,
     _gain_and_update,
     _inverse,
     _lists,
@@ -249,14 +250,10 @@ def _step(cfg, model: ImmModel, threshold: float, prior, state, report):
     w = jnp.exp(log_w - jnp.max(log_w, 0))
     mu = jnp.where(fused, w / jnp.sum(w, 0), cbar)
     if vert is not None:
-        Kv, Pv = _gain_and_update(_diagonal_list(model.vertical.R[0]), vert[1], fused)
+        Kv, Pv = _gain_and_update(_diagonal(model.vertical.R[0]), vert[1], fused)
         vert = (_update_mean(vert[0], z_v, Kv), Pv)
     x_f, P_f = _fuse(mu, x, P)
     return ((x, P), mu, vert, misses), (x_f, P_f, vert, mu, fused)
-
-
-def _diagonal_list(R):
-    return [[R[i, i] if i == j else 0 for j in range(R.shape[-1])] for i in range(R.shape[-1])]
 
 
 def _track_flat(cfg, model: ImmModel, pos, vel, received, keep_cov: bool):
