@@ -338,14 +338,15 @@ def track(cfg, model: ImmModel, pos, vel, received, keep_cov: bool = True) -> Tr
 # ---------------------------------------------------------------- the look-ahead mixture
 
 
-def _held(model: ImmModel, n_steps: int):
-    """For n = 0..n_steps: each mode's F^n and Σ_{k<n} F^k Q F^kᵀ, (n_steps+1, M, 4, 4) each."""
-    F, Q = model.F, model.Q
-    powers, noise = [np.broadcast_to(np.eye(4), F.shape)], [np.zeros_like(Q)]
+def _held(F: np.ndarray, Q, n_steps: int):
+    """For n = 0..n_steps: F^n and Σ_{k<n} F^k Q F^kᵀ, (n_steps+1, ..., k, k) each, for
+    constant transitions F (..., k, k) and noise Q (same shape; it may be traced)."""
+    powers = [np.broadcast_to(np.eye(F.shape[-1]), F.shape)]
     for _ in range(n_steps):
         powers.append(F @ powers[-1])
-        noise.append(F @ noise[-1] @ np.swapaxes(F, -1, -2) + Q)
-    return np.stack(powers), np.stack(noise)
+    powers = np.stack(powers)
+    terms = jnp.einsum("n...ij,...jl,n...ml->n...im", powers[:-1], Q, powers[:-1])
+    return powers, jnp.concatenate([jnp.zeros((1, *F.shape), terms.dtype), jnp.cumsum(terms, 0)])
 
 
 def _mixture(track_: Track, A, N):
@@ -361,14 +362,6 @@ def _mixture(track_: Track, A, N):
     return centre, var
 
 
-def _vertical_held(model: ImmModel, n_steps: int):
-    """The vertical CV's F^n and Σ_{k<n} F^k Q F^kᵀ for n = 0..n_steps, (n_steps+1, 2, 2) each."""
-    F, _ = transition(2, model.dt, 1.0)
-    powers = np.stack([np.linalg.matrix_power(F, n) for n in range(n_steps + 1)])
-    terms = jnp.einsum("kij,jl,kml->kim", powers[:-1], model.vertical.Q[0], powers[:-1])
-    return powers, jnp.concatenate([jnp.zeros((1, 2, 2), terms.dtype), jnp.cumsum(terms, 0)])
-
-
 def _vertical(track_: Track, A, N):
     """The vertical forecast with transitions A and noise N ((..., 2, 2), broadcasting):
     position (...,) and variance (...,)."""
@@ -378,19 +371,27 @@ def _vertical(track_: Track, A, N):
     return a * p + b * v, var
 
 
+def _forecast(model: ImmModel, track_: Track, n_steps: int, path: bool):
+    """The forecast mixture of `track_`'s estimates, centres and per-axis σ (..., d) m:
+    `n_steps` ahead, or with `path` at every look-ahead 0..n_steps on a new leading axis
+    (`track_` then has a leading axis of 1 to broadcast over it)."""
+    pick = (lambda a: a[:, None]) if path else (lambda a: a[-1])
+    A, N = _held(model.F, model.Q, n_steps)
+    centre, var = _mixture(track_, pick(A), pick(N))
+    if model.vertical is not None:
+        Av, Nv = _held(transition(2, model.dt, 1.0)[0], model.vertical.Q[0], n_steps)
+        z, var_z = _vertical(track_, pick(Av), pick(Nv))
+        centre, var = jnp.concatenate([centre, z[..., None]], -1), jnp.concatenate([var, var_z[..., None]], -1)
+    return centre, jnp.sqrt(var)
+
+
 def ahead(model: ImmModel, track_: Track, n_steps: int):
     """The forecast `n_steps` ahead from EVERY estimate of `track_`: position (T, ..., d) m
     and its standard deviation per axis (T, ..., d) m (the mixture's, the modes' spread
     included)."""
     if track_.mode_cov is None:
         raise ValueError("imm.ahead: the track needs its mode history (keep_cov=True)")
-    A, N = _held(model, n_steps)
-    centre, var = _mixture(track_, A[-1], N[-1])
-    if model.vertical is not None:
-        Av, Nv = _vertical_held(model, n_steps)
-        z, var_z = _vertical(track_, Av[-1], Nv[-1])
-        centre, var = jnp.concatenate([centre, z[..., None]], -1), jnp.concatenate([var, var_z[..., None]], -1)
-    return centre, jnp.sqrt(var)
+    return _forecast(model, track_, n_steps, path=False)
 
 
 def forecast(model: ImmModel, track_: Track, step, n_steps: int):
@@ -399,12 +400,6 @@ def forecast(model: ImmModel, track_: Track, step, n_steps: int):
     track (T, I, ...) of one scenario."""
     if track_.mode_cov is None:
         raise ValueError("imm.forecast: the track needs its mode history (keep_cov=True)")
-    now = jax.tree_util.tree_map(lambda a: a[step], track_)  # (I, ...)
-    A, N = _held(model, n_steps)  # (n+1, M, 4, 4)
-    at = jax.tree_util.tree_map(lambda a: a[None], now)  # broadcast over the look-ahead
-    centre, var = _mixture(at, A[:, None], N[:, None])  # (n+1, I, 2)
-    if model.vertical is not None:
-        Av, Nv = _vertical_held(model, n_steps)
-        z, var_z = _vertical(at, Av[:, None], Nv[:, None])  # (n+1, I)
-        centre, var = jnp.concatenate([centre, z[..., None]], -1), jnp.concatenate([var, var_z[..., None]], -1)
-    return jnp.swapaxes(centre, 0, 1), jnp.swapaxes(jnp.sqrt(var), 0, 1)
+    at = jax.tree_util.tree_map(lambda a: a[step][None], track_)  # (1, I, ...): broadcast over the look-ahead
+    centre, sigma = _forecast(model, at, n_steps, path=True)  # (n+1, I, d)
+    return jnp.swapaxes(centre, 0, 1), jnp.swapaxes(sigma, 0, 1)
