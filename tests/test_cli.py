@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 # the eval machinery is tested with the straight planner (no relaxation to compile)
@@ -101,6 +102,35 @@ def test_bad_input_of_the_command_is_one_line_and_no_traceback(tmp_path):
     proc = uavjax_eval("scenario.vehicle.v_max=-3", cwd=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip() == "uavjax eval: error: scenario.vehicle.v_max: must be > 0, got -3.0", proc.stderr
+
+
+@pytest.mark.parametrize("override, message", [
+    ("scenario.model_file=nope.txt", "scenario.model_file: no such file 'nope.txt'"),
+    ("scenario.n_intruders=[1,2]", "scenario.n_intruders: an uncorrelated encounter is one intruder"),
+])
+def test_bad_encounter_model_input_is_one_line_of_error(override, message, capsys):
+    proc = in_process(capsys, "eval", "scenario=uncor", override)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr, proc.stderr
+
+
+def test_encounter_model_family_reports_the_risk_ratio(tmp_path, capsys):
+    # straight against itself: the reference flies the same encounters, ratio exactly 1
+    proc = uavjax_eval("scenario=uncor", "planner=straight", "n_scenarios=16", "scenario.horizon=60",
+                       "scenario.initial_separation_ft=[4000,800]", "plot=false", "progress=false",
+                       "hydra.run.dir=run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "risk ratio" in proc.stdout + proc.stderr
+    summary = json.loads((tmp_path / "run/summary.json").read_text())
+    assert summary["risk_ratio"] == {"value": 1.0, "low": 1.0, "high": 1.0}
+    w = summary["weighted"]
+    assert w["paired"] == 16 and 0 < w["p_nmac"]["value"] < 1 and w["p_induced_nmac"]["value"] == 0
+    rows = list(csv.DictReader(open(tmp_path / "run/scenarios.csv")))
+    assert all(float(r["weight"]) > 0 and r["straight_nmac"] == r["nmac"] for r in rows)
+    weights = np.array([float(r["weight"]) for r in rows])
+    nmac = np.array([int(r["nmac"]) > 0 for r in rows])
+    assert w["p_nmac"]["value"] == pytest.approx(weights @ nmac / weights.sum(), rel=1e-5)
+    report = in_process(capsys, "report", str(tmp_path / "run"), "--no-plot")
+    assert report.returncode == 0 and "1 [1, 1]" in report.stdout, report.stdout
 
 
 ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,track,vertical_rate\n"

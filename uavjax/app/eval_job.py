@@ -42,6 +42,7 @@ def build_setup(cfg):
 
     from ..grids.maps import MapError
     from ..sim.adsb import AdsbConfig
+    from ..sim.encounter_model import read_model, resolve_model_file
     from ..sim.replay import replay_traffic
     from ..sim.scenario import read_bundle
     from ..sim.setup import PlannerConfig, Setup
@@ -68,6 +69,8 @@ def build_setup(cfg):
             study_settings(cfg)
         if scenario.family == "replay":
             replay_traffic(scenario)  # read and placed once, here: a bad recording is one line
+        if scenario.family == "uncor":
+            read_model(resolve_model_file(scenario.model_file))  # a bad model file is one line
         if scenario.family == "bundle":
             seed = int(read_bundle(scenario)["seed"])
             if "seed" in cfg and cfg.seed != seed:
@@ -385,6 +388,10 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
     if "p_oracle_nmac" in r:
         per["oracle_nmac"] = r["p_oracle_nmac"]
         per["nmac_avoidable"] = ((r["m_nmac"] > 0) & (r["p_oracle_nmac"] == 0)).astype(int)
+    if "p_weight" in r:
+        per["weight"] = r["p_weight"].astype(float)
+        per["straight_nmac"] = r["p_straight_nmac"]
+        per["straight_well_clear_loss"] = r["p_straight_well_clear_loss"]
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
     if sample_columns:
@@ -428,6 +435,13 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
     box_pairs = np.isfinite(r["m_box_distance"])
     pop_pairs = np.isfinite(r["m_popup_distance"])
     min_h = _finite_min(r["m_min_horizontal"], (1, 2))
+    weighted = {}
+    if "p_weight" in r:  # an importance-weighted family: the estimates and the risk ratio
+        from .risk import weighted_estimates
+
+        est = weighted_estimates(r["p_weight"], r["m_nmac"], r["p_straight_nmac"], r["m_well_clear_loss"],
+                                 r["p_straight_well_clear_loss"], seed=seed)
+        weighted = {"weighted": est, "risk_ratio": est["risk_ratio"]}
     return {
         "n_scenarios": n,
         "seed": seed,
@@ -466,7 +480,26 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         **({"scenarios_with_oracle_nmac": int((r["p_oracle_nmac"] > 0).sum()),
             "scenarios_with_avoidable_nmac": int(((r["m_nmac"] > 0) & (r["p_oracle_nmac"] == 0)).sum())}
            if "p_oracle_nmac" in r else {}),
+        **weighted,
     }
+
+
+def _weighted_rows(t, w: dict, planner: str) -> None:
+    """The weighted estimates' rows of the eval table (value [95 % bootstrap interval])."""
+    def cell(e, scale=1.0, fmt="{:.3g}"):
+        if e["value"] is None:
+            return "- (no reference event)"
+        return f"{fmt.format(scale * e['value'])} [{fmt.format(scale * e['low'])}, {fmt.format(scale * e['high'])}]"
+
+    t.add_row("weighted P(NMAC) %: planner / straight",
+              f"{cell(w['p_nmac'], 100)} / {cell(w['p_nmac_straight'], 100)}")
+    t.add_row("weighted P(LoWC) %: planner / straight",
+              f"{cell(w['p_well_clear_loss'], 100)} / {cell(w['p_well_clear_loss_straight'], 100)}")
+    t.add_row(f"risk ratio: NMAC {planner} / straight (95 % bootstrap)", cell(w["risk_ratio"]))
+    t.add_row("loss-of-well-clear ratio", cell(w["well_clear_loss_ratio"]))
+    t.add_row("induced NMACs (weighted %, NMAC with the planner only)", cell(w["p_induced_nmac"], 100))
+    t.add_row("encounters paired / effective sample size",
+              f"{w['paired']} of {w['encounters']} / {w['effective_sample_size']:.0f}")
 
 
 def print_summary(s: dict, console) -> None:
@@ -500,6 +533,8 @@ def print_summary(s: dict, console) -> None:
     t.add_row("reports rejected by the gate per track", f"{s['rejected_reports_per_track']:.2f}")
     if s.get("turning_track_fraction"):
         t.add_row("tracks the IMM saw turning (turn modes > 0.5 on average)", f"{100 * s['turning_track_fraction']:.1f} %")
+    if "weighted" in s:
+        _weighted_rows(t, s["weighted"], s["planner"])
     replay = s.get("replay")
     if replay:
         from ..sim.replay import left_out

@@ -168,7 +168,23 @@ def pooled_row(runs: list[Run]) -> dict:
     out["median_gap"] = float(np.median(gaps)) if gaps.size else math.nan
     times = _floats(rows, "certify_s")
     out["median_certify_s"] = float(statistics.median(times)) if times.size else math.nan
+    weighted = [row for row in rows if row.get("weight", "") != ""]  # an importance-weighted family's rows
+    for name in ("risk_ratio", "well_clear_loss_ratio"):
+        out.update({name: math.nan, f"{name}_low": math.nan, f"{name}_high": math.nan})
+    if weighted:
+        from .risk import weighted_estimates
+
+        column = lambda k: _floats(weighted, k)
+        est = weighted_estimates(column("weight"), column("nmac"), column("straight_nmac"), column("well_clear_loss"),
+                                 column("straight_well_clear_loss"))
+        for name in ("risk_ratio", "well_clear_loss_ratio"):
+            e = est[name]
+            out.update({name: _nan(e["value"]), f"{name}_low": _nan(e["low"]), f"{name}_high": _nan(e["high"])})
     return out
+
+
+def _nan(x):
+    return math.nan if x is None else x
 
 
 METRICS = (("nmac", "scenarios with an NMAC"), ("avoidable_nmac", "scenarios with an NMAC the oracle avoided"),
@@ -233,14 +249,16 @@ def _table_rows(rows, keys):
             f"{row['separation_p5_m']:.0f} / {row['separation_p50_m']:.0f}"
         gap = "-" if math.isnan(row["median_gap"]) else f"{100 * row['median_gap']:.2f} %"
         cert_s = "-" if math.isnan(row["median_certify_s"]) else f"{row['median_certify_s']:.2f}"
+        ratio = "-" if math.isnan(row["risk_ratio"]) else \
+            f"{row['risk_ratio']:.3g} [{row['risk_ratio_low']:.3g}, {row['risk_ratio_high']:.3g}]"
         yield [*(str(row[k]) for k in keys), "done", str(row["scenarios"]), _interval(row, "nmac"),
-               _interval(row, "avoidable_nmac"), _interval(row, "well_clear_loss"), sep,
+               _interval(row, "avoidable_nmac"), _interval(row, "well_clear_loss"), ratio, sep,
                _interval(row, "box_incursion"), _interval(row, "certified"), gap,
                f"{row['eval_ms_per_scenario']:.2f} ms/scenario, SCIP {cert_s} s/plan"]
 
 
 HEADER = ["state", "scenarios", "NMAC (95 % CI)", "avoidable NMAC (95 % CI)", "loss of well clear (95 % CI)",
-          "separation p5 / median m", "box incursions (95 % CI)", "certified (95 % CI)", "median gap", "time"]
+          "risk ratio vs straight (95 % bootstrap)", "separation p5 / median m", "box incursions (95 % CI)", "certified (95 % CI)", "median gap", "time"]
 
 
 def _print(rows, keys, console) -> None:
@@ -262,7 +280,9 @@ def _markdown(path: Path, rows, keys, runs, figures) -> None:
              f"{len(runs)} run(s); swept: {', '.join(f'`{k}`' for k in keys) or 'nothing'}. Rates are the share of "
              "scenarios (of plans, for certified; of UAV-box pairs, for box incursions, less the pop-ups revealed "
              "inside the braking distance) with 95 % Wilson score intervals; runs that share every swept "
-             "value are pooled.", "",
+             "value are pooled. The risk ratio (an importance-weighted family: scenario=uncor) is the weighted "
+             "P(NMAC) of the planner over that of straight on the same encounters, with a 95 % percentile "
+             "bootstrap interval over the pooled encounters.", "",
              "| " + " | ".join([*keys, *HEADER[:-1], "reason / time"]) + " |",
              "|" + "---|" * (len(keys) + len(HEADER))]
     lines += ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in _table_rows(rows, keys)]

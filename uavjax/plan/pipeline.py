@@ -13,8 +13,8 @@ import jax.numpy as jnp
 from ..sim.adsb import Reports, recorded_reports, sample_reports
 from ..sim.dynamics import Trajectory
 from ..sim.safety import Metrics, evaluate
-from ..sim.scenario import Scenario, sample_one
-from ..sim.setup import Setup, oracle_of
+from ..sim.scenario import Scenario, sample, sample_one
+from ..sim.setup import PlannerConfig, Setup, oracle_of
 from ..sim.tracking import Track, track
 from . import closed_loop, relax
 from .baseline import straight
@@ -83,10 +83,17 @@ def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     return Outcome(scenario, reports, tracks, flight, metrics, planned)
 
 
+def _fly_batch(setup: Setup, key, start, n: int) -> Outcome:
+    """`run_one` of scenarios start .. start+n-1, the scenarios sampled as one batch."""
+    k_scenario, _ = jax.random.split(key)
+    scenarios = sample(k_scenario, setup.scenario, n, start)
+    return jax.vmap(lambda s: fly_scenario(setup, s, key, s.index))(scenarios)
+
+
 @partial(jax.jit, static_argnames=("setup", "n"))
 def run_batch(setup: Setup, key, start, n: int) -> Outcome:
     """Scenarios start .. start+n-1, batched on a leading axis."""
-    return jax.vmap(lambda i: run_one(setup, key, i))(start + jnp.arange(n))
+    return _fly_batch(setup, key, start, n)
 
 
 def sizes(scenario: Scenario) -> dict:
@@ -115,12 +122,19 @@ def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
     scenarios, flights and plans of the first `n_keep` of them (for plots and
     certificates); nothing else leaves the device. With `planner.avoidable` the summaries
     also hold `oracle_nmac`: the NMACs of `oracle_of` the planner on the same scenarios
-    (the same reports and streams: only the planner differs)."""
-    indices = start + jnp.arange(n)
-    out = jax.vmap(lambda i: run_one(setup, key, i))(indices)
+    (the same reports and streams: only the planner differs). A weighted family's
+    summaries hold each encounter's `weight` and the NMACs and losses of well clear of
+    `straight` on the same encounters (`straight_nmac`, `straight_well_clear_loss`): the
+    reference of the risk ratio."""
+    out = _fly_batch(setup, key, start, n)
     keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight, out.planned))
     summary = plan_summary(out.planned)
+    again = lambda planner: jax.vmap(lambda s: fly_scenario(dataclasses.replace(setup, planner=planner), s, key,
+                                                            s.index).metrics)(out.scenario)
     if setup.planner.avoidable:
-        oracle = dataclasses.replace(setup, planner=oracle_of(setup.planner, setup.scenario.dt))
-        summary["oracle_nmac"] = jax.vmap(lambda i: run_one(oracle, key, i).metrics.nmac)(indices)
+        summary["oracle_nmac"] = again(oracle_of(setup.planner, setup.scenario.dt)).nmac
+    if out.scenario.weight is not None:
+        reference = again(PlannerConfig(name="straight"))
+        summary.update(weight=out.scenario.weight, straight_nmac=reference.nmac,
+                       straight_well_clear_loss=reference.well_clear_loss)
     return out.metrics, sizes(out.scenario), summary, keep

@@ -19,8 +19,9 @@ import numpy as np
 
 from .dynamics import VehicleLimits
 from .replay import PLACEMENTS, replay_traffic
+from .uncor import pair
 
-FAMILIES = ("encounter", "replay", "bundle")
+FAMILIES = ("encounter", "replay", "bundle", "uncor")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
 
 
@@ -33,8 +34,13 @@ class ScenarioConfig:
     accelerating (constant along-track acceleration), drawn with `motion_probs`; each
     intruder is aimed at a random UAV's nominal path at a time within `encounter_window`
     (fractions of the horizon) with a Gaussian miss distance. `family`: "encounter"
-    (sampled so), "replay" (recorded traffic from `recording`) or "bundle" (the scenarios
-    of a `bundle` file, e.g. the failures `uavjax falsify` found, replayed as they were).
+    (sampled so), "replay" (recorded traffic from `recording`), "bundle" (the scenarios
+    of a `bundle` file, e.g. the failures `uavjax falsify` found, replayed as they were)
+    or "uncor" (one intruder from the MIT LL encounter model `model_file`, paired with a
+    UAV's route and weighted: `uavjax.sim.uncor`; its HMD and VMD proposal bins are one
+    side's edges (ft) and their proportions, mirrored; `initial_separation_ft`:
+    (horizontal, vertical) ft, an attempt starting closer in both is rejected;
+    `max_attempts`: attempts before an encounter is given up, unpaired, weight 0).
     """
 
     family: str = "encounter"
@@ -67,6 +73,13 @@ class ScenarioConfig:
     placement: str = "in_place"
     band: tuple[float, float] = (0.0, 1500.0)
     bundle: str = ""
+    model_file: str = "uncor_1200only_fwse_v1p2.txt"
+    hmd_edges_ft: tuple[float, ...] = (0.0, 500.0, 1000.0, 2000.0)
+    hmd_proportions: tuple[float, ...] = (5.0, 1.0, 1.0)
+    vmd_edges_ft: tuple[float, ...] = (0.0, 100.0, 200.0, 300.0)
+    vmd_proportions: tuple[float, ...] = (5.0, 1.0, 1.0)
+    initial_separation_ft: tuple[float, float] = (9114.0, 800.0)
+    max_attempts: int = 1000
 
     def __post_init__(self):
         def bad(name, why):
@@ -123,6 +136,23 @@ class ScenarioConfig:
             bad("placement", f"must be one of {PLACEMENTS}, got {self.placement!r}")
         if len(self.band) != 2 or not self.band[0] < self.band[1]:
             bad("band", f"must be an altitude range (lo, hi) m with lo < hi, got {tuple(self.band)}")
+        for name in ("hmd", "vmd"):
+            edges, weights = getattr(self, f"{name}_edges_ft"), getattr(self, f"{name}_proportions")
+            if len(edges) < 2 or edges[0] != 0 or any(b <= a for a, b in zip(edges, edges[1:])):
+                bad(f"{name}_edges_ft", f"must be increasing bin edges from 0 (ft), got {tuple(edges)}")
+            if len(weights) != len(edges) - 1 or any(not w > 0 for w in weights):
+                bad(f"{name}_proportions", f"must be {len(edges) - 1} positive proportions, got {tuple(weights)}")
+        if len(self.initial_separation_ft) != 2 or any(x < 0 for x in self.initial_separation_ft):
+            bad("initial_separation_ft", f"must be (horizontal, vertical) >= 0 ft, got {self.initial_separation_ft}")
+        if self.max_attempts < 1:
+            bad("max_attempts", f"must be >= 1, got {self.max_attempts}")
+        if self.family == "uncor":
+            if self.dim != 3:
+                bad("dim", "the uncor family is three-dimensional: must be 3")
+            if self.dt != 1.0:
+                bad("dt", f"the encounter model steps each second: the uncor family needs 1, got {self.dt}")
+            if tuple(self.n_intruders) != (1, 1):
+                bad("n_intruders", f"an uncorrelated encounter is one intruder: must be [1, 1], got {self.n_intruders}")
 
     @property
     def max_uavs(self) -> int:
@@ -161,6 +191,8 @@ class Scenario:
     (replayed traffic only); report_noise: (..., T+1, I, 2, d) the standard-normal draws
     of the ADS-B position and velocity noise (`adsb.sample_reports`) when they are part
     of the scenario (found by `uavjax falsify`), else None: drawn from the run's stream.
+    weight: (...,) the encounter's importance weight (the uncor family; 0: unpaired),
+    else None: every scenario counts alike.
     """
 
     uav_start: jax.Array
@@ -179,6 +211,7 @@ class Scenario:
     index: jax.Array
     intruder_reported: jax.Array | None = None
     report_noise: jax.Array | None = None
+    weight: jax.Array | None = None
 
 
 def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
@@ -451,7 +484,28 @@ def sample_one(key, cfg: ScenarioConfig, index) -> Scenario:
 
 def sample_encounter(key, cfg: ScenarioConfig, index) -> tuple[Scenario, IntruderDraws | None]:
     """Scenario `index` of the run with root `key` and, for the encounter family, its
-    intruders' draws (None for replayed traffic)."""
+    intruders' draws (None for the other families)."""
+    scenario, k_int = _context(key, cfg, index)
+    if cfg.family == "uncor":
+        one = lambda a: a[None]
+        return jax.tree_util.tree_map(lambda a: a[0], _paired(cfg, jax.tree_util.tree_map(one, scenario),
+                                                               k_int[None])), None
+    reported, draws = None, None
+    state, goal, uav_active = scenario.uav_start, scenario.uav_goal, scenario.uav_active
+    if cfg.family == "replay" and cfg.placement == "in_place":
+        intruder, intruder_active, reported = _replay_in_place(k_int, cfg)
+    elif cfg.family == "replay":
+        intruder, intruder_active, reported = _replay_transplant(k_int, cfg, state, goal, uav_active)
+    else:
+        intruder_active, draws = _draw_intruders(k_int, cfg, uav_active)
+        intruder = intruder_tracks(cfg, draws, state, goal)
+    scenario = dataclasses.replace(scenario, intruder=intruder, intruder_active=intruder_active,
+                                   intruder_reported=reported)
+    return scenario, draws
+
+
+def _context(key, cfg: ScenarioConfig, index) -> tuple[Scenario, jax.Array]:
+    """Scenario `index` without its intruders (None), and the key they are drawn from."""
     k = jax.random.fold_in(key, index)
     k_uav, k_box, k_pop, k_int, k_rev = jax.random.split(k, 5)
     state, goal, cruise, uav_active = _sample_uavs(k_uav, cfg)
@@ -460,21 +514,13 @@ def sample_encounter(key, cfg: ScenarioConfig, index) -> tuple[Scenario, Intrude
     box_lo, box_hi, box_active = _sample_boxes(k_box, cfg, cfg.n_boxes, points, points_active)
     pop_lo, pop_hi, pop_active = _sample_boxes(k_pop, cfg, cfg.n_popups, points, points_active)
     reveal = _random_step(k_rev, cfg.popup_reveal, cfg.horizon, (cfg.n_popups[1],))
-    reported, draws = None, None
-    if cfg.family == "replay" and cfg.placement == "in_place":
-        intruder, intruder_active, reported = _replay_in_place(k_int, cfg)
-    elif cfg.family == "replay":
-        intruder, intruder_active, reported = _replay_transplant(k_int, cfg, state, goal, uav_active)
-    else:
-        intruder_active, draws = _draw_intruders(k_int, cfg, uav_active)
-        intruder = intruder_tracks(cfg, draws, state, goal)
     scenario = Scenario(
         uav_start=state,
         uav_goal=goal,
         uav_cruise=cruise,
         uav_active=uav_active,
-        intruder=intruder,
-        intruder_active=intruder_active,
+        intruder=None,
+        intruder_active=None,
         box_lo=box_lo,
         box_hi=box_hi,
         box_active=box_active,
@@ -483,9 +529,15 @@ def sample_encounter(key, cfg: ScenarioConfig, index) -> tuple[Scenario, Intrude
         popup_reveal=reveal,
         popup_active=pop_active,
         index=jnp.asarray(index, jnp.int32),
-        intruder_reported=reported,
     )
-    return scenario, draws
+    return scenario, k_int
+
+
+def _paired(cfg: ScenarioConfig, scenarios: Scenario, keys) -> Scenario:
+    """A batch of uncor scenarios (B,) with their intruders paired and weighted (`uncor.pair`)."""
+    aim = lambda *a: aim_point(cfg, *a)
+    intruder, active, draws = pair(keys, cfg, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active, aim)
+    return dataclasses.replace(scenarios, intruder=intruder, intruder_active=active, weight=draws.weight)
 
 
 # ---------------------------------------------------------------- the bundle family
@@ -541,5 +593,9 @@ def bundled(key, cfg: ScenarioConfig, index) -> Scenario:
 
 @partial(jax.jit, static_argnames=("cfg", "n"))
 def sample(key, cfg: ScenarioConfig, n: int, start=0) -> Scenario:
-    """Scenarios start .. start+n-1 of the run with root `key`, batched on a leading axis."""
-    return jax.vmap(lambda i: sample_one(key, cfg, i))(start + jnp.arange(n))
+    """Scenarios start .. start+n-1 of the run with root `key`, batched on a leading axis
+    (the uncor family pairs the whole batch at once: the same scenarios, sooner)."""
+    indices = start + jnp.arange(n)
+    if cfg.family == "uncor":
+        return _paired(cfg, *jax.vmap(lambda i: _context(key, cfg, i))(indices))
+    return jax.vmap(lambda i: sample_one(key, cfg, i))(indices)
