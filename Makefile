@@ -28,6 +28,7 @@ test: $(VENV)/.installed-test
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.tracking
+	$(BIN)/python -m uavjax.bench.encounters
 	$(BIN)/python -m uavjax.bench.eval
 	$(BIN)/python -m uavjax.bench.verify
 	$(BIN)/python -m uavjax.bench.warmstart

@@ -75,3 +75,12 @@ def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
     assert {"feasible_frac", "median_gap", "plans_per_s", "scip_per_s", "instances", "candidates", "lp_iterations",
             "lp_agree"} <= set(fields)
     assert fields["lp_iterations"] == "30" and fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
+
+
+def test_encounters_bench_agrees_with_numpy_and_reports_a_ratio(capsys):
+    from uavjax.bench import encounters as encounters_bench
+
+    with jax.enable_x64(False):  # the benchmark's own setting: float32
+        encounters_bench.main(["--tracks", "16", "--reference", "2", "--seconds", "20", "--repeats", "1"])
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("ratio=") and "numpy_tracks_per_s=" in last
