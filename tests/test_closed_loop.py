@@ -107,10 +107,11 @@ def test_closed_loop_is_reproducible_whatever_the_chunk():
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1500.0, 1500.0), n_uavs=(1, 2), n_intruders=(0, 2),
                          n_boxes=(0, 1), n_popups=(0, 1))
     setup = Setup(scenario=cfg, planner=PlannerConfig(name="relax", replan=10.0, replan_iterations=10))
+    # chunks of one size starting anywhere, as the eval cuts them (one compile)
     whole = jax.device_get(eval_chunk(setup, KEY, 0, 4))
-    part = jax.device_get(eval_chunk(setup, KEY, 2, 2))
-    for a, b in zip(jax.tree_util.tree_leaves(whole[:3]), jax.tree_util.tree_leaves(part[:3])):
-        np.testing.assert_allclose(np.asarray(a)[2:], np.asarray(b), rtol=1e-5, atol=1e-4)
+    shifted = jax.device_get(eval_chunk(setup, KEY, 2, 4))
+    for a, b in zip(jax.tree_util.tree_leaves(whole[:3]), jax.tree_util.tree_leaves(shifted[:3])):
+        np.testing.assert_allclose(np.asarray(a)[2:], np.asarray(b)[:2], rtol=1e-5, atol=1e-4)
     assert np.all(whole[2]["replans"] == 4)  # 40 s, every 10 s
 
 

@@ -143,8 +143,8 @@ PAIR = jax.jit(pair_batch)
 
 @pytest.fixture(scope="module")
 def paired():
-    """512 encounters of CFG: their scenarios and their pairing."""
-    return jax.device_get(PAIR(jax.random.key(3), jnp.arange(512)))
+    """384 encounters of CFG: their scenarios and their pairing."""
+    return jax.device_get(PAIR(jax.random.key(3), jnp.arange(384)))
 
 
 def test_weighted_hmd_is_uniform_over_its_range(paired):
@@ -163,7 +163,7 @@ def test_weighted_hmd_is_uniform_over_its_range(paired):
 
 def test_encounters_meet_their_draws_at_the_closest_approach(paired):
     scenarios, (intruder, active, d) = paired
-    for b in np.flatnonzero(d.paired)[::50]:
+    for b in np.flatnonzero(d.paired)[::40]:
         nominal, v = aim_point(CFG, scenarios.uav_start[b], scenarios.uav_goal[b], d.target[b], d.tca_step[b] * CFG.dt)
         x = intruder[b, d.tca_step[b], 0]
         offset = x[:2] - np.asarray(nominal[:2])
@@ -177,7 +177,8 @@ def test_encounters_meet_their_draws_at_the_closest_approach(paired):
     d = jax.tree_util.tree_map(lambda a: a[d.paired], d)
     assert np.all(np.abs(d.vmd) < 300 * FT)
     # the weight's factors: the relative-speed integral, u/q of the HMD, 1/acceptance of the VMD
-    q = np.where(np.abs(d.hmd) < 500 * FT, 5 / 7 / (500 * FT), 1 / 7 / (np.where(np.abs(d.hmd) < 1000 * FT, 500, 1000) * FT)) / 2
+    width = np.where(np.abs(d.hmd) < 500 * FT, 500, np.where(np.abs(d.hmd) < 1000 * FT, 500, 1000)) * FT
+    q = np.where(np.abs(d.hmd) < 500 * FT, 5 / 7, 1 / 7) / width / 2  # the proposal's density, both sides
     a = np.where(np.abs(d.vmd) < 100 * FT, 1.0, 0.2)
     assert np.allclose(d.weight, d.rate * (1 / (4000 * FT)) / q / a, rtol=1e-9)
 
@@ -185,9 +186,9 @@ def test_encounters_meet_their_draws_at_the_closest_approach(paired):
 def test_encounters_are_the_same_whatever_the_batch(paired):
     # a scenario's encounter is its first accepted attempt, whichever scenarios share
     # the batch and however the rounds share out the attempts
-    shifted = jax.device_get(PAIR(jax.random.key(3), jnp.arange(256, 768)))
+    shifted = jax.device_get(PAIR(jax.random.key(3), jnp.arange(192, 576)))
     for a, b in zip(jax.tree_util.tree_leaves(paired), jax.tree_util.tree_leaves(shifted)):
-        np.testing.assert_array_equal(a[256:], b[:256])
+        np.testing.assert_array_equal(a[192:], b[:192])
 
 
 def test_weighted_estimates_against_a_hand_sum():

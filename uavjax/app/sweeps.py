@@ -258,7 +258,8 @@ def _table_rows(rows, keys):
 
 
 HEADER = ["state", "scenarios", "NMAC (95 % CI)", "avoidable NMAC (95 % CI)", "loss of well clear (95 % CI)",
-          "risk ratio vs straight (95 % bootstrap)", "separation p5 / median m", "box incursions (95 % CI)", "certified (95 % CI)", "median gap", "time"]
+          "risk ratio vs straight (95 % bootstrap)", "separation p5 / median m", "box incursions (95 % CI)",
+          "certified (95 % CI)", "median gap", "time"]
 
 
 def _print(rows, keys, console) -> None:

@@ -118,8 +118,8 @@ def main(argv=None):
         print(f"{name:24s} {a:12.3f} {b:12.3f}")
     print(f"ours: {args.tracks} tracks of {args.seconds} s in {best:.3f} s (compile {compile_s:.1f} s); numpy: "
           f"{args.reference} tracks at {numpy_per_s:.1f} tracks/s")
-    print(f"ratio={ours_per_s / numpy_per_s:.1f} ours_tracks_per_s={ours_per_s:.1f} numpy_tracks_per_s={numpy_per_s:.2f} "
-          f"compile_s={compile_s:.1f} tracks={args.tracks} seconds={args.seconds}")
+    print(f"ratio={ours_per_s / numpy_per_s:.1f} ours_tracks_per_s={ours_per_s:.1f} "
+          f"numpy_tracks_per_s={numpy_per_s:.2f} compile_s={compile_s:.1f} tracks={args.tracks} seconds={args.seconds}")
 
 
 if __name__ == "__main__":
