@@ -115,9 +115,9 @@ def test_bad_encounter_model_input_is_one_line_of_error(override, message, capsy
 
 def test_encounter_model_family_reports_the_risk_ratio(tmp_path, capsys):
     # straight against itself: the reference flies the same encounters, ratio exactly 1
-    proc = in_process(capsys, "eval", "scenario=uncor", "planner=straight", "n_scenarios=16", "scenario.horizon=60",
-                      "scenario.initial_separation_ft=[4000,800]", "plot=false", "progress=false",
-                      f"hydra.run.dir={tmp_path / 'run'}")
+    proc = uavjax_eval("scenario=uncor", "planner=straight", "n_scenarios=16", "scenario.horizon=60",
+                       "scenario.initial_separation_ft=[4000,800]", "plot=false", "progress=false",
+                       "hydra.run.dir=run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "risk ratio" in proc.stdout + proc.stderr
     summary = json.loads((tmp_path / "run/summary.json").read_text())

@@ -92,6 +92,17 @@ def test_well_clear_onset_follows_modified_tau():
     assert not np.any(well_clear_violation(jnp.asarray(wide), jnp.asarray(vel), jnp.zeros(120), SAFETY))
 
 
+def test_small_uas_well_clear_is_the_cylinder():
+    small = SafetyConfig(well_clear_horizontal=2000 * FT, well_clear_vertical=250 * FT, well_clear_tau=0.0)
+    rng = np.random.default_rng(0)
+    rel, vel = rng.uniform(-1500, 1500, (500, 2)), rng.uniform(-80, 80, (500, 2))
+    dz = rng.uniform(0, 150, 500)
+    got = np.asarray(well_clear_violation(jnp.asarray(rel), jnp.asarray(vel), jnp.asarray(dz), small))
+    np.testing.assert_array_equal(got, (np.hypot(*rel.T) <= 2000 * FT) & (dz <= 250 * FT))
+    with pytest.raises(ValueError, match="safety.well_clear_tau: must be >= 0 s"):
+        SafetyConfig(well_clear_tau=-1.0)
+
+
 def test_parallel_flight_outside_dmod_stays_well_clear_and_events_count_entries():
     uav = line([0, 0, 100], [20, 0, 0])
     parallel = line([0, 1300, 100], [20, 0, 0])  # 1,300 m abeam, same velocity

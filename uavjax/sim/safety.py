@@ -47,9 +47,11 @@ class SafetyConfig:
 
     def __post_init__(self):
         for name in ("nmac_horizontal", "nmac_vertical", "well_clear_horizontal", "well_clear_vertical",
-                     "well_clear_tau", "intruder_box", "intruder_box_vertical", "uav_separation"):
+                     "intruder_box", "intruder_box_vertical", "uav_separation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name}: must be > 0, got {getattr(self, name)}")
+        if not self.well_clear_tau >= 0:
+            raise ValueError(f"safety.well_clear_tau: must be >= 0 s (0: a cylinder), got {self.well_clear_tau}")
         if len(self.lookahead) != 2 or any(not x > 0 for x in self.lookahead):
             raise ValueError(f"safety.lookahead: must be two positive times (s), got {self.lookahead}")
 
@@ -135,7 +137,8 @@ def well_clear_violation(rel_pos, rel_vel, vertical, cfg: SafetyConfig):
     vertical: (...,) |Δz| m. Horizontal WCV: r <= DMOD, or converging (s·v < 0) with
     modified tau (DMOD² - r²) / (s·v) <= tau* and horizontal miss distance at CPA,
     hmd² = r² - (s·v)²/|v|², <= HMD*². Both tests are multiplied out (s·v < 0, |v|² > 0)
-    so that no division or square root is needed.
+    so that no division or square root is needed. With tau* = 0 the volume is the
+    cylinder r <= DMOD, |Δz| <= the vertical (the small-UAS well clear, `safety=small_uas`).
     """
     d2 = cfg.well_clear_horizontal**2
     r2 = jnp.sum(rel_pos**2, -1)
