@@ -126,6 +126,8 @@ def test_encounter_model_family_reports_the_risk_ratio(tmp_path, capsys):
     assert w["paired"] == 16 and 0 < w["p_nmac"]["value"] < 1 and w["p_induced_nmac"]["value"] == 0
     rows = list(csv.DictReader(open(tmp_path / "run/scenarios.csv")))
     assert all(float(r["weight"]) > 0 and r["straight_nmac"] == r["nmac"] for r in rows)
+    assert all(abs(float(r["hmd_m"])) <= 2000 * 0.3048 and abs(float(r["vmd_m"])) <= 300 * 0.3048
+               and 30 <= int(r["tca_step"]) <= 45 for r in rows)
     weights = np.array([float(r["weight"]) for r in rows])
     nmac = np.array([int(r["nmac"]) > 0 for r in rows])
     assert w["p_nmac"]["value"] == pytest.approx(weights @ nmac / weights.sum(), rel=1e-5)
@@ -158,6 +160,24 @@ def test_multirun_sweeps(tmp_path):
     assert summaries[0]["uavs"] != summaries[1]["uavs"] or summaries[0]["nmac_events"] != summaries[1]["nmac_events"]
     assert json.loads((sweep / "0" / "status.json").read_text())["state"] == "done"
     check_report(sweep, summaries)
+
+
+def test_report_figures_draw_the_risk_ratio_where_runs_have_one(tmp_path):
+    import struct
+
+    from uavjax.app.sweeps import METRICS, _figures
+
+    nan = float("nan")
+    rows = []
+    for replan, ratio in (("0", 0.95), ("5", 0.09)):
+        row = {"planner.replan": replan, "state": "done", "separation_p50_m": 200.0, "certified_fraction": nan}
+        row.update({f"{n}_{k}": nan for n, _ in METRICS for k in ("rate", "low", "high")})
+        row.update({"risk_ratio": ratio, "risk_ratio_low": ratio / 2, "risk_ratio_high": ratio * 1.5})
+        row.update({f"well_clear_loss_ratio{k}": nan for k in ("", "_low", "_high")})
+        rows.append(row)
+    assert _figures(tmp_path, rows, ["planner.replan"]) == ["report-planner.replan.png"]
+    width = struct.unpack(">I", (tmp_path / "report-planner.replan.png").read_bytes()[16:20])[0]
+    assert width == 2 * 420  # two panels: the risk ratio and the separation (no rate has a value here)
 
 
 def test_wilson_interval_by_hand():

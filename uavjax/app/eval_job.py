@@ -263,7 +263,8 @@ def compute_chunks(setup, files: RunFiles, seed: int, resume: bool, done) -> tup
             part.update({f"p_{k}": v for k, v in planned.items()})
             if start == 0 and files.n_keep:
                 scenario, flight, _ = keep
-                part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items() if v is not None})
+                part.update({f"s_{k}": v[: files.n_plot] for k, v in vars(scenario).items()
+                             if isinstance(v, np.ndarray)})  # the arrays (a family's pairing draws are summarised)
                 part["f_states"] = flight.states[: files.n_plot]
             bundles = files.bundles(start, start + files.chunk)
             if bundles:
@@ -392,6 +393,9 @@ def scenario_rows(r: dict, sample_columns: dict | None = None) -> list[dict]:
         per["weight"] = r["p_weight"].astype(float)
         per["straight_nmac"] = r["p_straight_nmac"]
         per["straight_well_clear_loss"] = r["p_straight_well_clear_loss"]
+    if "p_hmd" in r:  # as MIT LL's encounter metadata: the closest approach as paired
+        per.update(tca_step=r["p_tca_step"], hmd_m=r["p_hmd"].astype(float), vmd_m=r["p_vmd"].astype(float),
+                   pairing_attempts=r["p_pairing_attempts"])
     n = len(per["uavs"])
     rows = [{"index": i, **{k: v[i].item() for k, v in per.items()}} for i in range(n)]
     if sample_columns:
@@ -491,6 +495,8 @@ def _weighted_rows(t, w: dict, planner: str) -> None:
             return "- (no reference event)"
         return f"{fmt.format(scale * e['value'])} [{fmt.format(scale * e['low'])}, {fmt.format(scale * e['high'])}]"
 
+    t.add_row("weighted: the rates of random encounters (the counts above are of the proposal, close ones "
+              "oversampled)", "")
     t.add_row("weighted P(NMAC) %: planner / straight",
               f"{cell(w['p_nmac'], 100)} / {cell(w['p_nmac_straight'], 100)}")
     t.add_row("weighted P(LoWC) %: planner / straight",

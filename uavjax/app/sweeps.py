@@ -187,6 +187,7 @@ def _nan(x):
     return math.nan if x is None else x
 
 
+RATIOS = (("risk_ratio", "risk ratio (weighted NMAC)"), ("well_clear_loss_ratio", "loss-of-well-clear ratio"))
 METRICS = (("nmac", "scenarios with an NMAC"), ("avoidable_nmac", "scenarios with an NMAC the oracle avoided"),
            ("well_clear_loss", "scenarios with a loss of well clear"),
            ("box_incursion", "UAV-box pairs with an incursion"), ("certified", "plans certified"))
@@ -310,7 +311,9 @@ def _figures(out: Path, rows, keys) -> list[str]:
         values = sorted({r[key] for r in done}, key=_sort_key)
         numeric = all(_sort_key(v)[0] == 0 for v in values)
         metrics = [(name, title) for name, title in METRICS if any(not math.isnan(r[f"{name}_low"]) for r in done)]
-        fig, axes = plt.subplots(1, len(metrics) + 1, figsize=(4.2 * (len(metrics) + 1), 3.8))
+        ratios = [(name, title) for name, title in RATIOS if any(not math.isnan(r[f"{name}_low"]) for r in done)]
+        panels = len(metrics) + len(ratios) + 1
+        fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.8))
         series: dict[tuple, list[dict]] = {}
         for r in done:
             series.setdefault(tuple(r[k] for k in others), []).append(r)
@@ -325,6 +328,13 @@ def _figures(out: Path, rows, keys) -> list[str]:
                 ax.errorbar(x, 100 * rate, yerr=100 * np.array([rate - low, high - rate]), marker="o", capsize=3,
                             label=label)
                 ax.set(title=title, ylabel="% (95 % Wilson interval)")
+            for ax, (name, title) in zip(axes[len(metrics):], ratios):
+                ratio = np.array([r[name] for r in members])
+                spread = np.array([ratio - [r[f"{name}_low"] for r in members],
+                                   np.array([r[f"{name}_high"] for r in members]) - ratio])
+                ax.errorbar(x, ratio, yerr=spread, marker="o", capsize=3, label=label)
+                ax.axhline(1.0, color="0.6", lw=0.8)
+                ax.set(title=title, ylabel="planner / straight (95 % bootstrap)")
             axes[-1].plot(x, [r["separation_p50_m"] for r in members], "o-", label=label)
             axes[-1].set(title="minimum horizontal separation", ylabel="median over scenarios (m)")
         for ax in axes:

@@ -125,7 +125,8 @@ def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
     (the same reports and streams: only the planner differs). A weighted family's
     summaries hold each encounter's `weight` and the NMACs and losses of well clear of
     `straight` on the same encounters (`straight_nmac`, `straight_well_clear_loss`): the
-    reference of the risk ratio."""
+    reference of the risk ratio; the uncor family's, how each was paired (`tca_step`,
+    `hmd`, `vmd` m, `pairing_attempts`)."""
     out = _fly_batch(setup, key, start, n)
     keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight, out.planned))
     summary = plan_summary(out.planned)
@@ -137,4 +138,7 @@ def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
         reference = again(PlannerConfig(name="straight"))
         summary.update(weight=out.scenario.weight, straight_nmac=reference.nmac,
                        straight_well_clear_loss=reference.well_clear_loss)
+    if out.scenario.pairing is not None:
+        d = out.scenario.pairing
+        summary.update(tca_step=d.tca_step, hmd=d.hmd, vmd=d.vmd, pairing_attempts=d.attempts)
     return out.metrics, sizes(out.scenario), summary, keep

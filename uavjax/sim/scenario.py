@@ -19,7 +19,7 @@ import numpy as np
 
 from .dynamics import VehicleLimits
 from .replay import PLACEMENTS, replay_traffic
-from .uncor import pair
+from .uncor import PairingDraws, pair
 
 FAMILIES = ("encounter", "replay", "bundle", "uncor")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
@@ -192,7 +192,8 @@ class Scenario:
     of the ADS-B position and velocity noise (`adsb.sample_reports`) when they are part
     of the scenario (found by `uavjax falsify`), else None: drawn from the run's stream.
     weight: (...,) the encounter's importance weight (the uncor family; 0: unpaired),
-    else None: every scenario counts alike.
+    else None: every scenario counts alike; pairing: how the uncor family paired the
+    encounter (`uncor.PairingDraws`: its TCA, HMD, VMD, ...), else None.
     """
 
     uav_start: jax.Array
@@ -212,6 +213,7 @@ class Scenario:
     intruder_reported: jax.Array | None = None
     report_noise: jax.Array | None = None
     weight: jax.Array | None = None
+    pairing: PairingDraws | None = None
 
 
 def formation_offsets(name: str, n: int, spacing: float) -> np.ndarray:
@@ -537,7 +539,8 @@ def _paired(cfg: ScenarioConfig, scenarios: Scenario, keys) -> Scenario:
     """A batch of uncor scenarios (B,) with their intruders paired and weighted (`uncor.pair`)."""
     aim = lambda *a: aim_point(cfg, *a)
     intruder, active, draws = pair(keys, cfg, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active, aim)
-    return dataclasses.replace(scenarios, intruder=intruder, intruder_active=active, weight=draws.weight)
+    return dataclasses.replace(scenarios, intruder=intruder, intruder_active=active, weight=draws.weight,
+                               pairing=draws)
 
 
 # ---------------------------------------------------------------- the bundle family
