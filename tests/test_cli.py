@@ -104,12 +104,14 @@ def test_bad_input_of_the_command_is_one_line_and_no_traceback(tmp_path):
     assert proc.stderr.strip() == "uavjax eval: error: scenario.vehicle.v_max: must be > 0, got -3.0", proc.stderr
 
 
-@pytest.mark.parametrize("override, message", [
-    ("scenario.model_file=nope.txt", "scenario.model_file: no such file 'nope.txt'"),
-    ("scenario.n_intruders=[1,2]", "scenario.n_intruders: an uncorrelated encounter is one intruder"),
+@pytest.mark.parametrize("overrides, message", [
+    ("scenario=uncor scenario.model_file=nope.txt", "scenario.model_file: no such file 'nope.txt'"),
+    ("scenario=uncor scenario.n_intruders=[1,2]", "scenario.n_intruders: an uncorrelated encounter is one intruder"),
+    ("scenario=encounter_set scenario.encounter_set=", "scenario.encounter_set: the encounter_set family needs"),
+    ("scenario=encounter_set scenario.encounter_set=nowhere", "scenario.encounter_set: 'nowhere' is not a folder"),
 ])
-def test_bad_encounter_model_input_is_one_line_of_error(override, message, capsys):
-    proc = in_process(capsys, "eval", "scenario=uncor", override)
+def test_bad_encounter_model_input_is_one_line_of_error(overrides, message, capsys):
+    proc = in_process(capsys, "eval", *overrides.split())
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr, proc.stderr
 
 

@@ -221,3 +221,55 @@ def test_a_bad_model_file_is_one_error_naming_its_section(tmp_path, edit, sectio
     with pytest.raises(ModelFileError, match=f"section {section}:") as e:
         read_model(str(path))
     assert "\n" not in str(e.value)
+
+
+def write_set(folder, speeds, weights=None, mat=False):
+    """A set in MIT LL's trajectory format: encounter k, ownship east at speeds[k] m/s
+    from -20 v to 40 v m, intruder north at 40 m/s crossing its path at 30 s, 50 ft above."""
+    folder.mkdir()
+    for k, v in enumerate(speeds, start=1):
+        lines = ["NAME,          east,   north,   alt,   hdg,    speed,    dh,    time",
+                 "unitless,      [ft],   [ft],   [ft],  [rad],  [ftps],  [ftps], [s]"]
+        t = np.arange(601) / 10
+        for name, e, n, alt, hdg, speed in (("OWNSHIP", v * (t - 20), 0 * t, 200.0 * FT, math.pi / 2, v),
+                                            ("INTRUDER", 100 + 0 * t, 40 * (t - 30), 250.0 * FT, 0.0, 40.0)):
+            lines += [f"{name}, {ei / FT:.3f}, {ni / FT:.3f}, {alt / FT:.3f}, {hdg:.2f}, {speed / FT:.2f}, 0.00, {ti:.1f}"
+                      for ei, ni, ti in zip(e, n, t)]
+        (folder / f"{k}.txt").write_text("\n".join(lines) + "\n")
+    if weights is not None and mat:
+        from scipy import io
+
+        meta = np.array([(k, w) for k, w in enumerate(weights, start=1)], dtype=[("id", "O"), ("w", "O")])
+        io.savemat(folder / "metaData.mat", {"enc_metadata": meta})
+    elif weights is not None:
+        (folder / "metadata.csv").write_text("id,w\n" + "".join(f"{k},{w}\n" for k, w in enumerate(weights, 1)))
+
+
+@pytest.mark.parametrize("mat", [False, True])
+def test_an_encounter_set_is_flown_as_another_tool_wrote_it(tmp_path, mat):
+    from uavjax.sim.encounter_set import check
+    from uavjax.sim.scenario import sample_one
+
+    write_set(tmp_path / "set", [20.0, 25.0], weights=[0.5, 2.0], mat=mat)
+    cfg = ScenarioConfig(family="encounter_set", encounter_set=str(tmp_path / "set"), horizon=60, n_uavs=(1, 1),
+                         n_intruders=(1, 1), n_boxes=(0, 0), n_popups=(0, 0))
+    assert check(cfg).weights == ("metaData.mat" if mat else "metadata.csv")
+    for index, v, w in ((0, 20.0, 0.5), (3, 25.0, 2.0)):  # index 3: the second encounter again
+        s = jax.device_get(sample_one(jax.random.key(0), cfg, index))
+        np.testing.assert_allclose(s.uav_start[0], [-30 * v, 0, 200 * FT, v, 0, 0], atol=5e-3)  # ft/s to 2 decimals
+        np.testing.assert_allclose(s.uav_goal[0], [30 * v, 0, 200 * FT], atol=1e-3)
+        assert float(s.uav_cruise[0]) == pytest.approx(v, rel=1e-4) and float(s.weight) == w
+        # both moved by the shift that centres the route: 10 v west
+        np.testing.assert_allclose(s.intruder[30, 0], [100 - 10 * v, 0, 250 * FT, 0, 40, 0], atol=5e-3)
+
+
+def test_an_encounter_set_a_uav_cannot_fly_is_one_error(tmp_path):
+    from uavjax.sim.encounter_set import EncounterSetError, check
+
+    write_set(tmp_path / "set", [20.0, 48.0])
+    cfg = ScenarioConfig(family="encounter_set", encounter_set=str(tmp_path / "set"), horizon=60, n_uavs=(1, 1),
+                         n_intruders=(1, 1), n_boxes=(0, 0), n_popups=(0, 0))
+    with pytest.raises(EncounterSetError, match="encounter 2's ownship flies at 48.0 m/s, outside the UAV's speed"):
+        check(cfg)
+    with pytest.raises(EncounterSetError, match="the horizon needs 0-90 s"):
+        check(ScenarioConfig(**{**vars(cfg), "horizon": 90}))

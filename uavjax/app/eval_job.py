@@ -71,6 +71,10 @@ def build_setup(cfg):
             replay_traffic(scenario)  # read and placed once, here: a bad recording is one line
         if scenario.family == "uncor":
             read_model(resolve_model_file(scenario.model_file))  # a bad model file is one line
+        if scenario.family == "encounter_set":
+            from ..sim.encounter_set import check
+
+            check(scenario)  # read once, here: a set a UAV cannot fly is one line
         if scenario.family == "bundle":
             seed = int(read_bundle(scenario)["seed"])
             if "seed" in cfg and cfg.seed != seed:
@@ -324,6 +328,12 @@ def report(setup, files: RunFiles, seed: int, parts: list[dict], records: list[d
         from ..sim.replay import replay_traffic
 
         summary["replay"] = replay_traffic(setup.scenario).report
+    if setup.scenario.family == "encounter_set":
+        from ..sim.encounter_set import read_encounter_set
+
+        data = read_encounter_set(setup.scenario.encounter_set, setup.scenario.horizon)
+        summary["encounter_set"] = {"folder": setup.scenario.encounter_set, "encounters": len(data.ids),
+                                    "weights": data.weights}
     summary["certification"] = certified.summarise(records, run)
     run_s = timing["run_s"]
     summary["timing"] = {**timing, "scenarios_per_s": timing["scenarios_computed"] / run_s if run_s > 0 else None,

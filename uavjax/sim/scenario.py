@@ -18,10 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import VehicleLimits
+from .encounter_set import read_encounter_set, routes
 from .replay import PLACEMENTS, replay_traffic
 from .uncor import PairingDraws, pair
 
-FAMILIES = ("encounter", "replay", "bundle", "uncor")
+FAMILIES = ("encounter", "replay", "bundle", "uncor", "encounter_set")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
 
 
@@ -40,7 +41,9 @@ class ScenarioConfig:
     UAV's route and weighted: `uavjax.sim.uncor`; its HMD and VMD proposal bins are one
     side's edges (ft) and their proportions, mirrored; `initial_separation_ft`:
     (horizontal, vertical) ft, an attempt starting closer in both is rejected;
-    `max_attempts`: attempts before an encounter is given up, unpaired, weight 0).
+    `max_attempts`: attempts before an encounter is given up, unpaired, weight 0) or
+    "encounter_set" (the encounters of MIT LL's encounter generation tool in the folder
+    `encounter_set`, with their weights: `uavjax.sim.encounter_set`).
     """
 
     family: str = "encounter"
@@ -80,6 +83,7 @@ class ScenarioConfig:
     vmd_proportions: tuple[float, ...] = (5.0, 1.0, 1.0)
     initial_separation_ft: tuple[float, float] = (9114.0, 800.0)
     max_attempts: int = 1000
+    encounter_set: str = ""
 
     def __post_init__(self):
         def bad(name, why):
@@ -146,13 +150,22 @@ class ScenarioConfig:
             bad("initial_separation_ft", f"must be (horizontal, vertical) >= 0 ft, got {self.initial_separation_ft}")
         if self.max_attempts < 1:
             bad("max_attempts", f"must be >= 1, got {self.max_attempts}")
-        if self.family == "uncor":
+        if self.family in ("uncor", "encounter_set"):
             if self.dim != 3:
-                bad("dim", "the uncor family is three-dimensional: must be 3")
+                bad("dim", f"the {self.family} family is three-dimensional: must be 3")
             if self.dt != 1.0:
-                bad("dt", f"the encounter model steps each second: the uncor family needs 1, got {self.dt}")
+                bad("dt", f"the encounter model steps each second: the {self.family} family needs 1, got {self.dt}")
             if tuple(self.n_intruders) != (1, 1):
                 bad("n_intruders", f"an uncorrelated encounter is one intruder: must be [1, 1], got {self.n_intruders}")
+        if self.family == "encounter_set":
+            if not self.encounter_set:
+                bad("encounter_set", "the encounter_set family needs the folder of an encounter set")
+            for name in ("n_uavs",):
+                if tuple(getattr(self, name)) != (1, 1):
+                    bad(name, f"the UAV flies the set's ownship: must be [1, 1], got {getattr(self, name)}")
+            for name in ("n_boxes", "n_popups"):
+                if tuple(getattr(self, name)) != (0, 0):
+                    bad(name, f"an encounter set has none: must be [0, 0], got {getattr(self, name)}")
 
     @property
     def max_uavs(self) -> int:
@@ -488,6 +501,8 @@ def sample_encounter(key, cfg: ScenarioConfig, index) -> tuple[Scenario, Intrude
     """Scenario `index` of the run with root `key` and, for the encounter family, its
     intruders' draws (None for the other families)."""
     scenario, k_int = _context(key, cfg, index)
+    if cfg.family == "encounter_set":
+        return _from_set(cfg, scenario, index), None
     if cfg.family == "uncor":
         one = lambda a: a[None]
         return jax.tree_util.tree_map(lambda a: a[0], _paired(cfg, jax.tree_util.tree_map(one, scenario),
@@ -533,6 +548,21 @@ def _context(key, cfg: ScenarioConfig, index) -> tuple[Scenario, jax.Array]:
         index=jnp.asarray(index, jnp.int32),
     )
     return scenario, k_int
+
+
+def _from_set(cfg: ScenarioConfig, scenario: Scenario, index) -> Scenario:
+    """Encounter `index` (modulo their number) of the set: the UAV on the ownship's route,
+    the intruder on its track, both moved by the route's centring shift; its weight."""
+    data = read_encounter_set(cfg.encounter_set, cfg.horizon)
+    start, goal, cruise, shift = (jnp.asarray(a) for a in routes(data))
+    row = jnp.asarray(index) % len(data.ids)
+    direction = (goal[row] - start[row]) / jnp.maximum(jnp.linalg.norm(goal[row] - start[row]), 1e-9)
+    intruder = jnp.asarray(data.intruder)[row]
+    intruder = intruder.at[:, :2].add(shift[row])
+    return dataclasses.replace(
+        scenario, uav_start=jnp.concatenate([start[row], cruise[row] * direction])[None], uav_goal=goal[row][None],
+        uav_cruise=cruise[row][None], uav_active=jnp.ones(1, bool), intruder=intruder[:, None, :],
+        intruder_active=jnp.ones(1, bool), weight=jnp.asarray(data.weight)[row])
 
 
 def _paired(cfg: ScenarioConfig, scenarios: Scenario, keys) -> Scenario:
