@@ -273,3 +273,19 @@ def test_an_encounter_set_a_uav_cannot_fly_is_one_error(tmp_path):
         check(cfg)
     with pytest.raises(EncounterSetError, match="the horizon needs 0-90 s"):
         check(ScenarioConfig(**{**vars(cfg), "horizon": 90}))
+
+
+def test_a_model_ownship_is_a_route_a_uav_can_fly():
+    from uavjax.sim.scenario import sample
+
+    cfg = ScenarioConfig(**{**vars(CFG), "ownship": "model"})
+    s = jax.device_get(sample(jax.random.key(6), cfg, 8))
+    assert s.uav_active.all() and np.all(s.weight > 0)
+    lo, hi = cfg.uav_cruise
+    assert np.all((s.uav_cruise >= lo) & (s.uav_cruise <= hi))
+    np.testing.assert_allclose(s.uav_start[:, 0, :2], -s.uav_goal[:, 0, :2], atol=1e-6)  # centred chords
+    ends = np.concatenate([s.uav_start[:, 0, 2], s.uav_goal[:, 0, 2]])
+    assert np.all((ends >= cfg.uav_altitude[0]) & (ends <= cfg.uav_altitude[1]))
+    np.testing.assert_allclose(np.linalg.norm(s.uav_start[:, 0, 3:], axis=-1), s.uav_cruise[:, 0])
+    with pytest.raises(ValueError, match="scenario.n_uavs: ownship=model: the UAV's route is the model ownship's"):
+        ScenarioConfig(**{**vars(cfg), "n_uavs": (1, 3)})

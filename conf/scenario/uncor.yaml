@@ -8,6 +8,9 @@
 # uncor_1200code_v2p1.txt (500-12,500 ft AGL; MIT LL pairs it with HMD bins
 # [0, 500, 1500, 18240] ft, proportions [1, 0.8, 0.667], and VMD bins [0, 100, 500, 1500]
 # ft, proportions [1, 0.667, 0.5]). Or point model_file at any file of that format.
+# ownship: uav (the family's UAV route) or model (the chord of a track sampled from
+# ownship_model_file, kept where a UAV can fly it: speed in uav_cruise, ends in
+# uav_altitude, within the airspace).
 defaults:
   - scenario_schema
   - _self_
@@ -26,3 +29,5 @@ hmd_proportions: [5.0, 1.0, 1.0]
 vmd_edges_ft: [0.0, 100.0, 200.0, 300.0]
 vmd_proportions: [5.0, 1.0, 1.0]
 initial_separation_ft: [9114.0, 800.0]
+ownship: uav
+ownship_model_file: uncor_1200only_rotorcraft_v1p2.txt

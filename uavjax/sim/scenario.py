@@ -20,10 +20,11 @@ import numpy as np
 from .dynamics import VehicleLimits
 from .encounter_set import read_encounter_set, routes
 from .replay import PLACEMENTS, replay_traffic
-from .uncor import PairingDraws, pair
+from .uncor import PairingDraws, model_ownships, pair
 
 FAMILIES = ("encounter", "replay", "bundle", "uncor", "encounter_set")
 FORMATIONS = ("none", "linear", "triangle", "trapezoid")
+OWNSHIPS = ("uav", "model")
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,9 @@ class ScenarioConfig:
     UAV's route and weighted: `uavjax.sim.uncor`; its HMD and VMD proposal bins are one
     side's edges (ft) and their proportions, mirrored; `initial_separation_ft`:
     (horizontal, vertical) ft, an attempt starting closer in both is rejected;
-    `max_attempts`: attempts before an encounter is given up, unpaired, weight 0) or
+    `max_attempts`: attempts before an encounter is given up, unpaired, weight 0;
+    `ownship`: "uav", the UAV's sampled route, or "model", a route sampled from the
+    model `ownship_model_file` (`uncor.model_ownship`)) or
     "encounter_set" (the encounters of MIT LL's encounter generation tool in the folder
     `encounter_set`, with their weights: `uavjax.sim.encounter_set`).
     """
@@ -84,6 +87,8 @@ class ScenarioConfig:
     initial_separation_ft: tuple[float, float] = (9114.0, 800.0)
     max_attempts: int = 1000
     encounter_set: str = ""
+    ownship: str = "uav"
+    ownship_model_file: str = "uncor_1200only_rotorcraft_v1p2.txt"
 
     def __post_init__(self):
         def bad(name, why):
@@ -157,6 +162,13 @@ class ScenarioConfig:
                 bad("dt", f"the encounter model steps each second: the {self.family} family needs 1, got {self.dt}")
             if tuple(self.n_intruders) != (1, 1):
                 bad("n_intruders", f"an uncorrelated encounter is one intruder: must be [1, 1], got {self.n_intruders}")
+        if self.ownship not in OWNSHIPS:
+            bad("ownship", f"must be one of {OWNSHIPS}, got {self.ownship!r}")
+        if self.family == "uncor" and self.ownship == "model":
+            for name, want in (("n_uavs", (1, 1)), ("n_boxes", (0, 0)), ("n_popups", (0, 0))):
+                if tuple(getattr(self, name)) != want:
+                    bad(name, f"ownship=model: the UAV's route is the model ownship's: must be {list(want)}, got "
+                              f"{getattr(self, name)}")
         if self.family == "encounter_set":
             if not self.encounter_set:
                 bad("encounter_set", "the encounter_set family needs the folder of an encounter set")
@@ -568,7 +580,17 @@ def _from_set(cfg: ScenarioConfig, scenario: Scenario, index) -> Scenario:
 def _paired(cfg: ScenarioConfig, scenarios: Scenario, keys) -> Scenario:
     """A batch of uncor scenarios (B,) with their intruders paired and weighted (`uncor.pair`)."""
     aim = lambda *a: aim_point(cfg, *a)
+    if cfg.ownship == "model":  # the UAV's route: a model ownship's (its own key: the pairing's stays)
+        start, goal, cruise, found = model_ownships(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), cfg)
+        direction = (goal - start) / jnp.maximum(jnp.linalg.norm(goal - start, axis=-1, keepdims=True), 1e-9)
+        scenarios = dataclasses.replace(
+            scenarios, uav_start=jnp.concatenate([start, cruise[:, None] * direction], -1)[:, None],
+            uav_goal=goal[:, None], uav_cruise=cruise[:, None], uav_active=found[:, None])
     intruder, active, draws = pair(keys, cfg, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active, aim)
+    if cfg.ownship == "model":  # no ownship found in max_attempts: no encounter, weight 0
+        active = active & scenarios.uav_active
+        draws = dataclasses.replace(draws, weight=jnp.where(scenarios.uav_active[:, 0], draws.weight, 0.0),
+                                    paired=draws.paired & scenarios.uav_active[:, 0])
     return dataclasses.replace(scenarios, intruder=intruder, intruder_active=active, weight=draws.weight,
                                pairing=draws)
 

@@ -129,22 +129,57 @@ def _turn(angle):
     return jnp.array([[c, s], [-s, c]])
 
 
+def first_accepted(attempt, n: int, max_attempts: int):
+    """Rejection sampling for n lanes at once: lane b's result is its FIRST accepted
+    attempt j = 0, 1, ... (`attempt(b, j)` -> (accepted, result)), as a sequential
+    sampler's, whatever else is in the batch. The attempts are scheduled across the
+    lanes: each round the unfinished ones share max(4 n, 64) slots, so the batch costs
+    about its mean number of attempts, not its largest. Returns (attempts (n,) int: the
+    accepted one's number + 1, found (n,) bool, results batched (n, ...)); a lane with no
+    acceptance in `max_attempts` is not found (its result zeros)."""
+    slots = max(4 * n, 64)
+
+    def round_(carry):
+        next_j, found, done, best = carry
+        unfinished = jnp.sum(~done)
+        per = jnp.maximum(1, slots // jnp.maximum(unfinished, 1)).astype(jnp.int32)
+        s = jnp.arange(slots, dtype=jnp.int32)
+        rank = s // per
+        b = jnp.argsort(done, stable=True)[jnp.minimum(rank, n - 1)]  # the unfinished lanes first
+        j = next_j[b] + s % per
+        live = (rank < unfinished) & (j < max_attempts)
+        ok, out = jax.vmap(attempt)(b, j)
+        ok = ok & live
+        first = jax.ops.segment_min(jnp.where(ok, j, max_attempts), b, num_segments=n)
+        got = first < max_attempts
+        slot = jax.ops.segment_min(jnp.where(ok & (j == first[b]), s, slots), b, num_segments=n)
+        new = (first + 1, jax.tree_util.tree_map(lambda a: a[jnp.minimum(slot, slots - 1)], out))
+        pick = lambda old, nw: jnp.where(got.reshape((n,) + (1,) * (nw.ndim - 1)), nw, old)
+        best = jax.tree_util.tree_map(pick, best, new)
+        next_j = jnp.where(done, next_j, next_j + per)
+        found = found | got
+        return next_j, found, found | (next_j >= max_attempts), best
+
+    shapes = jax.eval_shape(lambda: jax.vmap(attempt)(jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32))[1])
+    empty = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    init = (jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), jnp.zeros(n, bool),
+            (jnp.full(n, max_attempts, jnp.int32), empty))
+    _, found, _, (attempts, results) = jax.lax.while_loop(lambda c: ~jnp.all(c[2]), round_, init)
+    return attempts, found, results
+
+
 def pair(keys, cfg, uav_state, uav_goal, uav_active, aim):
     """B scenarios' intruders, each from its own key: TRUE states (B, T+1, 1, 6), active
     (B, 1) and their `PairingDraws` (B,). `aim(state, goal, target, time)`: (position (3,)
     m, velocity (3,) m/s) of UAV `target` of ONE scenario on its nominal route at `time` s.
 
     A scenario's encounter is its first accepted attempt, attempt j drawn from
-    fold_in(its key, j): the sequential rejection sampler's, whatever the batch. The
-    attempts are scheduled across the batch, the unfinished scenarios sharing a fixed
-    number of slots per round, so that a batch costs about its mean number of attempts,
-    not its largest.
+    fold_in(its key, j) (`first_accepted`).
     """
     model = read_model(resolve_model_file(cfg.model_file))
     T, dt = cfg.horizon, cfg.dt
     min_range, min_dz = (x * FT for x in cfg.initial_separation_ft)
     B = keys.shape[0]
-    slots = max(4 * B, 64)
 
     def lane(key, state, goal, active):
         k_target, k_attempts = jax.random.split(key)
@@ -180,34 +215,34 @@ def pair(keys, cfg, uav_state, uav_goal, uav_active, aim):
         ok = track.valid & (jax.random.uniform(k_vmd) < keep) & ~close
         rate = relative_speed_integral(s0, s1, climb)
         weight = rate * hmd_ratio / jnp.where(keep > 0, keep, 1.0)
-        return ok, states, (step, hmd, vmd, psi, rate, weight)
+        return ok, (states, (step, hmd, vmd, psi, rate, weight))
 
-    def round_(carry):
-        next_j, paired, done, best = carry
-        unfinished = jnp.sum(~done)
-        per = jnp.maximum(1, slots // jnp.maximum(unfinished, 1)).astype(jnp.int32)
-        s = jnp.arange(slots, dtype=jnp.int32)
-        rank = s // per
-        b = jnp.argsort(done, stable=True)[jnp.minimum(rank, B - 1)]  # the unfinished scenarios first
-        j = next_j[b] + s % per
-        live = (rank < unfinished) & (j < cfg.max_attempts)
-        ok, states, extras = jax.vmap(attempt)(b, j)
-        ok = ok & live
-        first = jax.ops.segment_min(jnp.where(ok, j, cfg.max_attempts), b, num_segments=B)
-        got = first < cfg.max_attempts
-        slot = jax.ops.segment_min(jnp.where(ok & (j == first[b]), s, slots), b, num_segments=B)
-        new = (first + 1, *jax.tree_util.tree_map(lambda a: a[jnp.minimum(slot, slots - 1)], (states, extras)))
-        pick = lambda old, nw: jnp.where(got.reshape((B,) + (1,) * (nw.ndim - 1)), nw, old)
-        best = jax.tree_util.tree_map(pick, best, new)
-        next_j = jnp.where(done, next_j, next_j + per)
-        paired = paired | got
-        return next_j, paired, paired | (next_j >= cfg.max_attempts), best
-
-    shapes = jax.eval_shape(lambda: jax.vmap(attempt)(jnp.zeros(B, jnp.int32), jnp.zeros(B, jnp.int32)))
-    empty = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[1:])
-    init = (jnp.zeros(B, jnp.int32), jnp.zeros(B, bool), jnp.zeros(B, bool),
-            (jnp.full(B, cfg.max_attempts, jnp.int32), *empty))
-    _, paired, _, (attempts, states, (step, hmd, vmd, psi, rate, weight)) = jax.lax.while_loop(
-        lambda c: ~jnp.all(c[2]), round_, init)
+    attempts, paired, (states, (step, hmd, vmd, psi, rate, weight)) = first_accepted(attempt, B, cfg.max_attempts)
     draws = PairingDraws(target, step, hmd, vmd, psi, rate, jnp.where(paired, weight, 0.0), attempts, paired)
     return states[:, :, None, :], paired[:, None], draws
+
+
+def model_ownships(keys, cfg):
+    """B ownship routes sampled from the model `cfg.ownship_model_file` (`ownship=model`),
+    each from its own key: the chord of a track over the horizon, centred on the airspace,
+    flown at the track's mean horizontal speed. A track is rejected (and the next drawn,
+    `first_accepted`) unless it is valid, its speed lies in `uav_cruise`, its start and end
+    altitudes in `uav_altitude` and its chord within the UAV routes' room (0.45 of the
+    airspace each side). Returns (start (B, 3) m, goal (B, 3) m, cruise (B,) m/s, found (B,))."""
+    model = read_model(resolve_model_file(cfg.ownship_model_file))
+    room = 0.45 * min(cfg.airspace[:2])
+    low, high = cfg.uav_altitude
+
+    def attempt(b, j):
+        track = sample_track(jax.random.fold_in(keys[b], j), model, cfg.horizon)
+        start, goal = track.pos[0], track.pos[-1]
+        middle = 0.5 * (start[:2] + goal[:2])
+        start, goal = start.at[:2].add(-middle), goal.at[:2].add(-middle)
+        cruise = jnp.mean(jnp.linalg.norm(track.vel[:, :2], axis=-1))
+        ok = (track.valid & (cruise >= cfg.uav_cruise[0]) & (cruise <= cfg.uav_cruise[1])
+              & (jnp.linalg.norm(goal[:2]) <= room) & (jnp.minimum(start[2], goal[2]) >= low)
+              & (jnp.maximum(start[2], goal[2]) <= high))
+        return ok, (start, goal, cruise)
+
+    _, found, (start, goal, cruise) = first_accepted(attempt, keys.shape[0], cfg.max_attempts)
+    return start, goal, cruise, found
