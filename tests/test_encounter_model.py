@@ -233,8 +233,8 @@ def write_set(folder, speeds, weights=None, mat=False):
         t = np.arange(601) / 10
         for name, e, n, alt, hdg, speed in (("OWNSHIP", v * (t - 20), 0 * t, 200.0 * FT, math.pi / 2, v),
                                             ("INTRUDER", 100 + 0 * t, 40 * (t - 30), 250.0 * FT, 0.0, 40.0)):
-            lines += [f"{name}, {ei / FT:.3f}, {ni / FT:.3f}, {alt / FT:.3f}, {hdg:.2f}, {speed / FT:.2f}, 0.00, {ti:.1f}"
-                      for ei, ni, ti in zip(e, n, t)]
+            lines += [f"{name}, {ei / FT:.3f}, {ni / FT:.3f}, {alt / FT:.3f}, {hdg:.2f}, {speed / FT:.2f}, 0.00, "
+                      f"{ti:.1f}" for ei, ni, ti in zip(e, n, t)]
         (folder / f"{k}.txt").write_text("\n".join(lines) + "\n")
     if weights is not None and mat:
         from scipy import io

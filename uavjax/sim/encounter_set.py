@@ -108,7 +108,8 @@ def read_encounter_set(folder: str, seconds: int) -> EncounterSet:
     """The set in `folder`, each encounter's first `seconds` s on the 1-s grid."""
     if not os.path.isdir(folder):
         raise EncounterSetError(f"scenario.encounter_set: {folder!r} is not a folder of MIT LL trajectory files")
-    names = sorted((n for n in os.listdir(folder) if n.endswith(".txt") and n[:-4].isdigit()), key=lambda n: int(n[:-4]))
+    names = sorted((n for n in os.listdir(folder) if n.endswith(".txt") and n[:-4].isdigit()),
+                   key=lambda n: int(n[:-4]))
     if not names:
         raise _bad(folder, "holds no encounter file (ID.txt, MIT LL's trajectory format)")
     own, intruder = [], []
