@@ -103,6 +103,17 @@ def test_small_uas_well_clear_is_the_cylinder():
         SafetyConfig(well_clear_tau=-1.0)
 
 
+def test_the_planner_protects_the_volume_it_is_asked_to():
+    from uavjax.sim.setup import PlannerConfig, Setup
+
+    small = SafetyConfig(well_clear_horizontal=2000 * FT, well_clear_vertical=250 * FT, well_clear_tau=0.0)
+    assert Setup(safety=small).intruder_half() == (500 * FT, 500 * FT, 100 * FT)
+    protect = Setup(safety=small, planner=PlannerConfig(name="relax", protect="well-clear"))
+    assert protect.intruder_half() == (2000 * FT, 2000 * FT, 250 * FT)
+    with pytest.raises(ValueError, match="planner.protect: must be one of"):
+        PlannerConfig(protect="everything")
+
+
 def test_parallel_flight_outside_dmod_stays_well_clear_and_events_count_entries():
     uav = line([0, 0, 100], [20, 0, 0])
     parallel = line([0, 1300, 100], [20, 0, 0])  # 1,300 m abeam, same velocity

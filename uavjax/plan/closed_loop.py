@@ -61,12 +61,12 @@ def warm_config(setup: Setup):
 
 def true_boxes(setup: Setup, scenario, now, n_steps: int):
     """The intruders' TRUE boxes from scenario step `now` on, on the plan grid: centres and
-    half-sizes (I, n_steps/step + 1, d) m (`safety.intruder_half`, swept like
+    half-sizes (I, n_steps/step + 1, d) m (`Setup.intruder_half`, swept like
     `intruder_boxes`); past the scenario's end the last position holds."""
     cfg = setup.scenario
     at = jnp.clip(now + jnp.arange(n_steps + 1), 0, cfg.horizon)
     centre = jnp.swapaxes(scenario.intruder[at, :, : cfg.dim], 0, 1)  # (I, n+1, d)
-    half = jnp.broadcast_to(jnp.asarray(setup.safety.intruder_half(cfg.dim), centre.dtype), centre.shape)
+    half = jnp.broadcast_to(jnp.asarray(setup.intruder_half(), centre.dtype), centre.shape)
     return swept(centre, half, setup.planner.step)
 
 
@@ -93,7 +93,7 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
         if oracle:
             boxes, known = true_boxes(setup, scenario, now, cfg.horizon), scenario.intruder_active
         else:
-            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.safety.intruder_half(cfg.dim), every=step,
+            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.intruder_half(), every=step,
                                    turn_steps=setup.tracking.turn_steps(cfg.dt))
             known = seen[now]
         inst = from_scenario(setup, scenario, boxes, known)

@@ -731,11 +731,11 @@ class Planned:
 
 def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
     """`planner=relax` for ONE scenario: at step 0, predict every intruder the tracker has a
-    report of (box: `safety.intruder_half` + 2σ, thesis 3.34), relax the scenario's MILP on the plan
+    report of (box: `Setup.intruder_half`, the `planner.protect` volume, + 2σ, thesis 3.34), relax the scenario's MILP on the plan
     grid, and fly the plan's forces, each held for `step` scenario steps (zero-order hold,
     so the flight passes exactly through the plan's states)."""
     cfg, step = setup.scenario, setup.planner.step
-    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.safety.intruder_half(cfg.dim), every=step,
+    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.intruder_half(), every=step,
                            turn_steps=setup.tracking.turn_steps(cfg.dt))
     known = received[0]
     inst = from_scenario(setup, scenario, boxes, known)

@@ -12,6 +12,7 @@ from .scenario import ScenarioConfig
 from .tracking import TrackerConfig, axis_models
 
 PLANNER_NAMES = ("straight", "relax", "oracle")
+PROTECTED = ("nmac", "well-clear")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,10 @@ class PlannerConfig:
     `RelaxConfig.prediction_tolerance`).
     avoidable: also fly `oracle_of` this planner on every scenario, so that each NMAC is
     known avoidable (the oracle avoided it) or not (straight and relax).
+    protect: what the plan keeps intruders out of, the box each predicted intruder gets
+    before its 2σ: "nmac" (`safety.intruder_box`, `intruder_box_vertical`: the NMAC
+    cylinder's) or "well-clear" (the well clear's radius and height, `safety.well_clear_*`:
+    with `safety=small_uas`, ASTM F3442's 2,000 ft / 250 ft).
     """
 
     name: str = "straight"
@@ -56,6 +61,7 @@ class PlannerConfig:
     near_term: float = 10.0
     prediction_tolerance: float = 0.0
     avoidable: bool = False
+    protect: str = "nmac"
 
     def __post_init__(self):
         def bad(name, reason):
@@ -85,6 +91,8 @@ class PlannerConfig:
             bad("near_term", "must be >= 0 s")
         if not self.prediction_tolerance >= 0:
             bad("prediction_tolerance", "must be >= 0 m")
+        if self.protect not in PROTECTED:
+            bad("protect", f"must be one of {PROTECTED}")
         if self.avoidable and self.name == "oracle":
             bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
 
@@ -136,6 +144,14 @@ class Setup:
                              f"got scenario.family={self.scenario.family!r}")
         if self.planner.name != "straight":
             replan_steps(self)
+
+    def intruder_half(self) -> tuple[float, ...]:
+        """(d,) m: the half-sizes of a predicted intruder's box before its 2σ inflation,
+        the volume `planner.protect` names."""
+        s, dim = self.safety, self.scenario.dim
+        if self.planner.protect == "well-clear":
+            return (s.well_clear_horizontal,) * 2 + (s.well_clear_vertical,) * (dim - 2)
+        return s.intruder_half(dim)
 
     def axis_model(self):
         """The tracker's per-axis model, its report noise taken from the ADS-B model."""
