@@ -13,7 +13,7 @@ from uavjax.app.risk import weighted_estimates
 from uavjax.sim import uncor
 from uavjax.sim.encounter_model import (FT, DYNAMIC, ModelFileError, read_model, resolve_model_file,
                                         sample_initial_bins, sample_tracks)
-from uavjax.sim.scenario import ScenarioConfig, _context, aim_point
+from uavjax.sim.scenario import ScenarioConfig, _context, _paired, aim_point
 
 MODEL = read_model(resolve_model_file("uncor_1200only_fwse_v1p2.txt"))
 # UAVs higher than the family's default, where more of this model's traffic flies: more
@@ -133,9 +133,8 @@ def test_headings_are_drawn_in_proportion_to_the_relative_speed():
 def pair_batch(key, indices):
     """The scenarios of `indices` and their pairing (`uncor.pair`: states, active, draws)."""
     scenarios, keys = jax.vmap(lambda i: _context(key, CFG, i))(indices)
-    out = uncor.pair(keys, CFG, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active,
-                     lambda *a: aim_point(CFG, *a))
-    return scenarios, out
+    paired = _paired(CFG, scenarios, keys)
+    return scenarios, (paired.intruder, paired.intruder_active, paired.pairing)
 
 
 PAIR = jax.jit(pair_batch)
@@ -261,6 +260,21 @@ def test_an_encounter_set_is_flown_as_another_tool_wrote_it(tmp_path, mat):
         assert float(s.uav_cruise[0]) == pytest.approx(v, rel=1e-4) and float(s.weight) == w
         # both moved by the shift that centres the route: 10 v west
         np.testing.assert_allclose(s.intruder[30, 0], [100 - 10 * v, 0, 250 * FT, 0, 40, 0], atol=5e-3)
+
+
+def test_an_encounter_set_whose_weights_cannot_be_read_is_one_error(tmp_path):
+    from scipy import io
+
+    from uavjax.sim.encounter_set import EncounterSetError, read_encounter_set
+
+    write_set(tmp_path / "set", [20.0])
+    io.savemat(tmp_path / "set" / "metaData.mat", {"something_else": np.zeros(3)})
+    with pytest.raises(EncounterSetError, match="not MIT LL's metadata"):
+        read_encounter_set(str(tmp_path / "set"), 60)
+    (tmp_path / "set" / "metaData.mat").unlink()
+    (tmp_path / "set" / "metadata.csv").write_text("id,weight\n1,2\n")
+    with pytest.raises(EncounterSetError, match="needs the columns id and w"):
+        read_encounter_set(str(tmp_path / "set"), 59)  # another horizon: not the cached read
 
 
 def test_an_encounter_set_a_uav_cannot_fly_is_one_error(tmp_path):

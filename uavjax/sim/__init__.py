@@ -1,4 +1,5 @@
-"""The batched world: encounter sampling (recordings placed for it by `replay`), ADS-B
+"""The batched world: encounter sampling (recordings placed for it by `replay`; the MIT LL
+encounter model, `encounter_model`, paired and weighted by `uncor`; `encounter_set`), ADS-B
 reports, vehicle dynamics, intruder tracking (a Kalman filter, or the interacting
 multiple model of `imm`), the safety metrics and conflict detection
 over a recording (`traffic`), plus
@@ -18,11 +19,15 @@ __getattr__, __dir__, __all__ = exports(__name__, {
     ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "recorded_reports",
               "sample_reports"),
     ".dynamics": ("Trajectory", "VehicleLimits", "discretize", "rollout"),
+    ".encounter_model": ("EncounterModel", "ModelFileError", "ModelTrack", "read_model", "sample_track",
+                         "sample_tracks"),
+    ".encounter_set": ("EncounterSet", "EncounterSetError", "read_encounter_set"),
     ".imm": ("ImmModel",),
     ".replay": ("ReplayTraffic", "replay_traffic"),
     ".safety": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
     ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),
     ".setup": ("PlannerConfig", "Setup"),
+    ".uncor": ("PairingDraws", "first_accepted", "pair"),
     ".tracking": ("Track", "TrackerConfig", "axis_models", "predict", "track", "track_batch"),
     ".traffic": ("TrafficConfig", "TrafficStates", "detect", "states"),
 })

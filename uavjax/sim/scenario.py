@@ -586,7 +586,9 @@ def _paired(cfg: ScenarioConfig, scenarios: Scenario, keys) -> Scenario:
         scenarios = dataclasses.replace(
             scenarios, uav_start=jnp.concatenate([start, cruise[:, None] * direction], -1)[:, None],
             uav_goal=goal[:, None], uav_cruise=cruise[:, None], uav_active=found[:, None])
-    intruder, active, draws = pair(keys, cfg, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active, aim)
+    draw_step = lambda k: _random_step(k, cfg.encounter_window, cfg.horizon)
+    intruder, active, draws = pair(keys, cfg, scenarios.uav_start, scenarios.uav_goal, scenarios.uav_active, aim,
+                                   draw_step)
     if cfg.ownship == "model":  # no ownship found in max_attempts: no encounter, weight 0
         active = active & scenarios.uav_active
         draws = dataclasses.replace(draws, weight=jnp.where(scenarios.uav_active[:, 0], draws.weight, 0.0),

@@ -168,10 +168,11 @@ def first_accepted(attempt, n: int, max_attempts: int):
     return attempts, found, results
 
 
-def pair(keys, cfg, uav_state, uav_goal, uav_active, aim):
+def pair(keys, cfg, uav_state, uav_goal, uav_active, aim, draw_step):
     """B scenarios' intruders, each from its own key: TRUE states (B, T+1, 1, 6), active
     (B, 1) and their `PairingDraws` (B,). `aim(state, goal, target, time)`: (position (3,)
-    m, velocity (3,) m/s) of UAV `target` of ONE scenario on its nominal route at `time` s.
+    m, velocity (3,) m/s) of UAV `target` of ONE scenario on its nominal route at `time` s;
+    `draw_step(key)`: a step of the encounter window (the TCA).
 
     A scenario's encounter is its first accepted attempt, attempt j drawn from
     fold_in(its key, j) (`first_accepted`).
@@ -194,8 +195,7 @@ def pair(keys, cfg, uav_state, uav_goal, uav_active, aim):
         state, goal = uav_state[b], uav_goal[b]
         k_track, k_tca, k_head, k_hmd, k_vmd = jax.random.split(jax.random.fold_in(k_attempts[b], j), 5)
         track = sample_track(k_track, model, T)
-        lo = int(cfg.encounter_window[0] * T)
-        step = jax.random.randint(k_tca, (), lo, max(int(cfg.encounter_window[1] * T), lo + 1))
+        step = draw_step(k_tca)
         nominal, v_uav = aim(state, goal, target[b], step * dt)
         s0, s1 = jnp.linalg.norm(v_uav[:2]), jnp.linalg.norm(track.vel[step, :2])
         climb = track.vel[step, 2] - v_uav[2]
