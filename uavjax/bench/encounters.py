@@ -9,8 +9,10 @@ integration, the speed-range and ground check (docs/models.md, "Encounter model"
 `sample_tracks` jitted over `--tracks` tracks (compile timed apart); the reference: a
 numpy loop, one track and one second at a time, over `--reference` tracks, its rate
 scaled. Both samples' statistics are printed side by side (the same model: they agree
-to sampling error). Last line: ratio=… ours_tracks_per_s=… numpy_tracks_per_s=…
-compile_s=… tracks=… seconds=…
+to sampling error). `ratio` is the compiled sampler's rate (the compile is paid once per
+shape, as in `uavjax eval`); `ratio_with_compile`, one batch of `--tracks` with its
+compile. Last line: ratio=… ours_tracks_per_s=… numpy_tracks_per_s=… compile_s=…
+ratio_with_compile=… tracks=… seconds=…
 
     python -m uavjax.bench.encounters [--tracks 20000] [--reference 200] [--seconds 120]
 """
@@ -118,8 +120,10 @@ def main(argv=None):
         print(f"{name:24s} {a:12.3f} {b:12.3f}")
     print(f"ours: {args.tracks} tracks of {args.seconds} s in {best:.3f} s (compile {compile_s:.1f} s); numpy: "
           f"{args.reference} tracks at {numpy_per_s:.1f} tracks/s")
+    once = args.tracks / (best + compile_s) / numpy_per_s  # a single batch, its compile included
     print(f"ratio={ours_per_s / numpy_per_s:.1f} ours_tracks_per_s={ours_per_s:.1f} "
-          f"numpy_tracks_per_s={numpy_per_s:.2f} compile_s={compile_s:.1f} tracks={args.tracks} seconds={args.seconds}")
+          f"numpy_tracks_per_s={numpy_per_s:.2f} compile_s={compile_s:.1f} ratio_with_compile={once:.1f} "
+          f"tracks={args.tracks} seconds={args.seconds}")
 
 
 if __name__ == "__main__":
