@@ -17,6 +17,8 @@ jax.config.update("jax_enable_x64", True)
 # configuration twice (resume, ctrl-c) load the second compile instead of redoing it.
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="uavjax-tests-jax-cache-"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
+# Recordings read during the tests are cached in a folder of the session, not the user's.
+os.environ.setdefault("UAVJAX_CACHE", tempfile.mkdtemp(prefix="uavjax-tests-recordings-"))
 
 import pytest
 

@@ -8,13 +8,8 @@ import numpy as np
 import pymap3d
 import pytest
 
-from uavjax.sim.adsb import (
-    AdsbConfig,
-    RecordingError,
-    read_recording,
-    resample,
-    sample_reports,
-)
+from uavjax.sim.adsb import AdsbConfig, sample_reports
+from uavjax.sim.recording import RecordingError, read_recording, resample
 
 HEADER = "timestamp,icao24,latitude,longitude,altitude,groundspeed,track,vertical_rate\n"
 
@@ -107,7 +102,7 @@ def test_bad_rows_are_dropped_and_counted(tmp_path):
 
 @pytest.mark.parametrize(
     "text, message",
-    [("", "is empty"), ("timestamp,icao24\n1,abc\n", "missing column(s) latitude"), (HEADER, "no usable rows"),
+    [("", "is empty"), ("timestamp,icao24\n1,abc\n", "lacks latitude, longitude, altitude, groundspeed, track, vertical_rate of the csv"), (HEADER, "no usable rows"),
      (HEADER + "x,a,1,1,1,1,1,1\n", "no usable rows")],
 )
 def test_unusable_files_raise_one_clear_error(tmp_path, text, message):

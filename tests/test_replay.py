@@ -84,7 +84,7 @@ def test_usable_report_says_why_tracks_are_left_out(tmp_path):
     report = replay_traffic(replay(path, placement="transplant")).report
     assert {k: report[k] for k in ("tracks", "usable", "too_short", "gaps", "outside_band")} == \
         {"tracks": 4, "usable": 1, "too_short": 1, "gaps": 1, "outside_band": 1}
-    with pytest.raises(ValueError, match="scenario.recording: no track .* 1 too short, 1 gaps, 2 outside band"):
+    with pytest.raises(ValueError, match="scenario.recording: no flight .* 1 too short, 1 gaps, 2 outside band"):
         replay_traffic(replay(path, placement="transplant", band=(6000.0, 9000.0)))
 
 
@@ -165,7 +165,8 @@ def test_flyable_routes_in_every_family():
 def test_a_recording_too_big_for_the_grid_is_one_clear_error(busy_corner, monkeypatch):
     from uavjax.sim import replay as replay_module
 
-    monkeypatch.setattr(replay_module, "MAX_GRID_BYTES", 400 * 24 + 1)  # one track's grid
+    monkeypatch.setattr(replay_module, "MAX_GRID_BYTES", 400 * 25 + 1)  # one flight's grid
     replay_module.prepare.cache_clear()
-    with pytest.raises(ValueError, match=r"scenario.recording: 2\+ usable tracks over 400 s take .* crop the recording"):
+    with pytest.raises(ValueError, match=r"scenario.recording: its 12 flights span 4800 steps of 1 s, .* GiB on the "
+                                         r"grid, over the limit of .* crop the recording"):
         replay_traffic(replay(busy_corner[0], horizon=101))

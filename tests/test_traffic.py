@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from uavjax.sim.adsb import read_recording
+from uavjax.sim.recording import read_recording
 from uavjax.sim.traffic import TrafficConfig, detect, pair_step, states
 
 EXAMPLE = "conf/data/adsb_example.csv"
@@ -87,7 +87,7 @@ def test_the_command_writes_its_files(tmp_path):
 
 
 @pytest.mark.parametrize("text, message", [
-    ("timestamp,icao24,latitude\n1,abc,40\n", "missing column(s)"),
+    ("timestamp,icao24,latitude\n1,abc,40\n", "not a recording in a known format: it lacks longitude"),
     ("timestamp,icao24,latitude,longitude,altitude,groundspeed,track,vertical_rate\n"
      "1,abc,40,-80,1000,100,90,0\n2,abc,40.001,-80,1000,100,90,0\n", "1 aircraft: conflict detection needs two"),
 ])

@@ -256,7 +256,8 @@ def traffic(args: list[str]) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-plot", action="store_true")
     a = parser.parse_args(args)
-    from ..sim.adsb import FT, RecordingError
+    from ..sim.adsb import FT
+    from ..sim.recording import RecordingError
     from ..sim.traffic import NM, TrafficConfig
     from .recorded import run_traffic
 

@@ -28,7 +28,7 @@ import verify
 from verify import write_atomic
 
 from ..records import fingerprint, job_status
-from ..sim.adsb import RecordingError
+from ..sim.recording import RecordingError
 from ..sim.safety import SafetyConfig
 from ..sim.scenario import ScenarioConfig
 from . import certified

@@ -9,7 +9,7 @@ from pathlib import Path
 from verify import write_atomic
 
 from ..records import write_csv
-from ..sim.adsb import RecordingError, read_recording
+from ..sim.recording import RecordingError, read_recording
 from ..sim.traffic import TrafficConfig, detect, states
 
 

@@ -16,13 +16,13 @@ verifier's contract is; the safety metrics are the one place that turns a flight
 from .._lazy import exports
 
 __getattr__, __dir__, __all__ = exports(__name__, {
-    ".adsb": ("AdsbConfig", "Recording", "RecordingError", "Reports", "read_recording", "recorded_reports",
-              "sample_reports"),
+    ".adsb": ("AdsbConfig", "Reports", "recorded_reports", "sample_reports"),
     ".dynamics": ("Trajectory", "VehicleLimits", "discretize", "rollout"),
     ".encounter_model": ("EncounterModel", "ModelFileError", "ModelTrack", "read_model", "sample_track",
                          "sample_tracks"),
     ".encounter_set": ("EncounterSet", "EncounterSetError", "read_encounter_set"),
     ".imm": ("ImmModel",),
+    ".recording": ("Recording", "RecordingError", "read_recording"),
     ".replay": ("ReplayTraffic", "replay_traffic"),
     ".safety": ("Metrics", "SafetyConfig", "evaluate", "well_clear_violation"),
     ".scenario": ("Scenario", "ScenarioConfig", "sample", "sample_one"),

@@ -1,4 +1,4 @@
-"""ADS-B surveillance: the report model, and recorded tracks in OpenSky/traffic CSV form.
+"""ADS-B surveillance: the report model (recordings are read by `recording`).
 
 Report model (docs/models.md, "ADS-B report model"): reports at `rate_hz`, position noise from the NACp category
 (a 95 % horizontal bound, EPU, turned into a per-axis σ), velocity noise from NACv,
@@ -7,11 +7,8 @@ latency, bursty dropouts (a two-state Gilbert channel) and optional outliers.
 
 from __future__ import annotations
 
-import csv
 import math
-import os
-from dataclasses import dataclass, field
-from datetime import datetime
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -179,136 +176,3 @@ def recorded_reports(truth: jax.Array, reported: jax.Array) -> Reports:
     reported (T+1, ...) those steps."""
     dim = truth.shape[-1] // 2
     return Reports(pos=truth[..., :dim], vel=truth[..., dim:], received=reported)
-
-
-# ---------------------------------------------------------------- recorded data
-
-CSV_COLUMNS = ("timestamp", "icao24", "latitude", "longitude", "altitude", "groundspeed", "track", "vertical_rate")
-
-
-@dataclass(frozen=True)
-class RecordedTrack:
-    """One aircraft from a recording, in the local ENU frame.
-
-    time: (n,) s since the recording's first kept row; enu: (n, 3) m; vel: (n, 3) m/s.
-    """
-
-    icao24: str
-    time: np.ndarray
-    enu: np.ndarray
-    vel: np.ndarray
-
-
-@dataclass(frozen=True)
-class Recording:
-    """Tracks read from a CSV, the ENU reference point (deg, deg, m) and what was dropped."""
-
-    tracks: tuple[RecordedTrack, ...]
-    reference: tuple[float, float, float]
-    t0: float
-    rows_read: int
-    dropped: dict = field(default_factory=dict)
-
-
-class RecordingError(ValueError):
-    """A recording that cannot be used at all (missing file, columns or rows)."""
-
-
-def _timestamp(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        return datetime.fromisoformat(text.strip()).timestamp()
-
-
-def _row_values(row: dict):
-    """Parsed values of one CSV row, or the reason to drop it."""
-    try:
-        t = _timestamp(row["timestamp"])
-        vals = [float(row[k]) for k in CSV_COLUMNS[2:]]
-    except (ValueError, TypeError):
-        return "unparsable"
-    if not all(math.isfinite(v) for v in [t, *vals]):
-        return "nan"
-    lat, lon, alt_ft, gs_kt, trk, vr = vals
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        return "impossible_position"
-    if not -2000 <= alt_ft <= 80000:
-        return "impossible_altitude"
-    if not (0 <= gs_kt <= 1500 and -360 <= trk <= 360 and abs(vr) <= 20000):
-        return "impossible_velocity"
-    return t, lat, lon, alt_ft, gs_kt, trk, vr
-
-
-def read_recording(path: str | os.PathLike, reference: tuple[float, float, float] | None = None) -> Recording:
-    """Read an OpenSky/traffic CSV and convert it to ENU about `reference` on WGS-84.
-
-    Columns: timestamp (unix s or ISO 8601), icao24, latitude, longitude (deg),
-    altitude (ft), groundspeed (kt), track (deg), vertical_rate (ft/min). Rows with
-    NaN, impossible values or non-increasing time per aircraft are dropped and counted
-    in `Recording.dropped`; a missing file, missing column or no usable row raises
-    RecordingError. The default reference is the first kept row's lat/lon at 0 m.
-    """
-    import pymap3d
-
-    path = os.fspath(path)
-    try:
-        f = open(path, newline="")
-    except OSError as e:
-        raise RecordingError(f"{path}: cannot be read ({e.strerror})") from None
-    with f:
-        reader = csv.DictReader(f)
-        if reader.fieldnames is None:
-            raise RecordingError(f"{path}: is empty (no header row)")
-        missing = [c for c in CSV_COLUMNS if c not in reader.fieldnames]
-        if missing:
-            raise RecordingError(f"{path}: missing column(s) {', '.join(missing)}")
-        dropped: dict[str, int] = {}
-        rows: dict[str, list] = {}
-        last_time: dict[str, float] = {}
-        n_read = 0
-        for row in reader:
-            n_read += 1
-            parsed = _row_values(row)
-            if isinstance(parsed, str):
-                dropped[parsed] = dropped.get(parsed, 0) + 1
-                continue
-            icao = (row["icao24"] or "").strip().lower()
-            if not icao:
-                dropped["no_icao24"] = dropped.get("no_icao24", 0) + 1
-                continue
-            if icao in last_time and parsed[0] <= last_time[icao]:
-                dropped["non_monotonic_time"] = dropped.get("non_monotonic_time", 0) + 1
-                continue
-            last_time[icao] = parsed[0]
-            rows.setdefault(icao, []).append(parsed)
-    if not rows:
-        raise RecordingError(f"{path}: no usable rows ({n_read} read, dropped {dropped or 'none'})")
-    first = min((r[0] for r in rows.values()), key=lambda r: r[0])
-    if reference is None:
-        reference = (first[1], first[2], 0.0)
-    lat0, lon0, h0 = reference
-    tracks = []
-    for icao, r in rows.items():
-        a = np.asarray(r, dtype=float)
-        e, n, u = pymap3d.geodetic2enu(a[:, 1], a[:, 2], a[:, 3] * FT, lat0, lon0, h0)
-        gs, trk = a[:, 4] * KT, np.radians(a[:, 5])
-        vel = np.stack([gs * np.sin(trk), gs * np.cos(trk), a[:, 6] * FT / 60.0], axis=-1)
-        tracks.append(
-            RecordedTrack(icao, a[:, 0] - first[0], np.stack([e, n, u], axis=-1), vel)
-        )
-    return Recording(tuple(tracks), tuple(reference), float(first[0]), n_read, dropped)
-
-
-def resample(track_: RecordedTrack, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Truth on a time grid by linear interpolation: (n, 6) [enu, vel] and (n,) valid mask.
-
-    Outside the recorded span, and inside gaps longer than 30 s, the track is invalid.
-    """
-    t = track_.time
-    cols = [np.interp(times, t, track_.enu[:, k]) for k in range(3)]
-    cols += [np.interp(times, t, track_.vel[:, k]) for k in range(3)]
-    idx = np.clip(np.searchsorted(t, times), 1, len(t) - 1) if len(t) > 1 else np.zeros(len(times), int)
-    gap = (t[idx] - t[idx - 1]) if len(t) > 1 else np.full(len(times), np.inf)
-    valid = (times >= t[0]) & (times <= t[-1]) & ((gap <= 30.0) | np.isin(times, t))
-    return np.stack(cols, axis=-1), valid

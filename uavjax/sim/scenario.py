@@ -36,7 +36,8 @@ class ScenarioConfig:
     accelerating (constant along-track acceleration), drawn with `motion_probs`; each
     intruder is aimed at a random UAV's nominal path at a time within `encounter_window`
     (fractions of the horizon) with a Gaussian miss distance. `family`: "encounter"
-    (sampled so), "replay" (recorded traffic from `recording`), "bundle" (the scenarios
+    (sampled so), "replay" (recorded traffic from `recording`, its aircraft split into
+    flights at gaps over `flight_gap` s), "bundle" (the scenarios
     of a `bundle` file, e.g. the failures `uavjax falsify` found, replayed as they were)
     or "uncor" (one intruder from the MIT LL encounter model `model_file`, paired with a
     UAV's route and weighted: `uavjax.sim.uncor`; its HMD and VMD proposal bins are one
@@ -78,6 +79,7 @@ class ScenarioConfig:
     reference: tuple[float, ...] = ()
     placement: str = "in_place"
     band: tuple[float, float] = (0.0, 1500.0)
+    flight_gap: float = 600.0
     bundle: str = ""
     model_file: str = "uncor_1200only_fwse_v1p2.txt"
     hmd_edges_ft: tuple[float, ...] = (0.0, 500.0, 1000.0, 2000.0)
@@ -136,7 +138,7 @@ class ScenarioConfig:
         if self.formation not in FORMATIONS:
             bad("formation", f"must be one of {FORMATIONS}, got {self.formation!r}")
         if self.family == "replay" and not self.recording:
-            bad("recording", "the replay family needs the path of a recorded ADS-B CSV")
+            bad("recording", "the replay family needs the path of an ADS-B recording (docs/models.md, \"Recordings\")")
         if self.family == "bundle" and not self.bundle:
             bad("bundle", "the bundle family needs the path of a scenario bundle (.npz, as uavjax falsify writes)")
         if self.reference and len(self.reference) != 3:
@@ -145,6 +147,8 @@ class ScenarioConfig:
             bad("placement", f"must be one of {PLACEMENTS}, got {self.placement!r}")
         if len(self.band) != 2 or not self.band[0] < self.band[1]:
             bad("band", f"must be an altitude range (lo, hi) m with lo < hi, got {tuple(self.band)}")
+        if not self.flight_gap > 0:
+            bad("flight_gap", f"must be > 0 s, got {self.flight_gap}")
         for name in ("hmd", "vmd"):
             edges, weights = getattr(self, f"{name}_edges_ft"), getattr(self, f"{name}_proportions")
             if len(edges) < 2 or edges[0] != 0 or any(b <= a for a, b in zip(edges, edges[1:])):
@@ -432,34 +436,44 @@ def _draw_intruders(key, cfg: ScenarioConfig, uav_active):
     return active, jax.vmap(one)(jax.random.split(k_each, I))
 
 
-def _recorded_window(traffic, cfg: ScenarioConfig, row, tracks):
-    """Steps of window `row` of the placed recording for the given tracks, time-major:
-    states (T+1, k, 2d) [p m, v m/s] and reported (T+1, k)."""
-    n, dim = cfg.horizon + 1, cfg.dim
-    start = jnp.asarray(traffic.starts)[row]
+def _window_start(traffic, row):
+    """The first step of window `row`, the row-th of the window starts that have a member."""
+    count = jnp.asarray(traffic.window_count)
+    run = jnp.searchsorted(count, row, side="right") - 1
+    return jnp.asarray(traffic.window_lo)[run] + row - count[run]
 
-    def take(a):  # (T+1, k, ...): one slice per track, never a whole recorded track
-        a = jnp.asarray(a)
-        at = lambda k: tuple(jnp.asarray(i, jnp.int32) for i in (k, start) + (0,) * (a.ndim - 2))
-        one = lambda k: jax.lax.dynamic_slice(a, at(k), (1, n) + a.shape[2:])[0]
-        return jnp.swapaxes(jax.vmap(one)(tracks), 0, 1)
 
-    states = take(traffic.truth).astype(jax.dtypes.canonicalize_dtype(float))  # kept as float32, computed as the rest
-    return jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1), take(traffic.reported)
+def _members(traffic, start):
+    """(F,) bool: the flights a scenario of the window from step `start` may take."""
+    inside = (jnp.asarray(traffic.member_lo) <= start) & (start < jnp.asarray(traffic.member_hi))
+    flags = jnp.zeros(traffic.n_flights, jnp.int32).at[jnp.asarray(traffic.member_flight)].max(inside.astype(jnp.int32))
+    return flags > 0
+
+
+def _recorded_window(traffic, cfg: ScenarioConfig, start, flights):
+    """The window from step `start` of the given flights (k,), time-major: states
+    (T+1, k, 2d) [p m, v m/s] and reported (T+1, k). The flights stay in host memory (an
+    archive's are GBs): only the window comes to the device."""
+    n, dim, k = cfg.horizon + 1, cfg.dim, flights.shape[0]
+    shapes = (jax.ShapeDtypeStruct((n, k, 6), np.float32), jax.ShapeDtypeStruct((n, k), np.bool_))
+    states, reported = jax.pure_callback(lambda f, s: traffic.window(np.asarray(f), np.asarray(s), n), shapes,
+                                         flights, start, vmap_method="expand_dims")
+    states = states.astype(jax.dtypes.canonicalize_dtype(float))  # kept as float32, computed as the rest
+    return jnp.concatenate([states[..., :dim], states[..., 3 : 3 + dim]], -1), reported
 
 
 def _replay_in_place(key, cfg: ScenarioConfig):
-    """Intruders as recorded: a random window, the aircraft passing through the airspace
+    """Intruders as recorded: a random window, the flights passing through the airspace
     within the altitude band during it (`replay`), at most `max_intruders` of them."""
     traffic = replay_traffic(cfg)
-    n_tracks, I = traffic.truth.shape[0], cfg.max_intruders
+    n_tracks, I = traffic.n_flights, cfg.max_intruders
     k_w, k_pick = jax.random.split(key)
-    row = jax.random.randint(k_w, (), 0, len(traffic.starts))
-    member = jnp.asarray(traffic.members)[row]
+    start = _window_start(traffic, jax.random.randint(k_w, (), 0, traffic.n_windows))
+    member = _members(traffic, start)
     pick = jax.lax.top_k(member + 0.5 * jax.random.uniform(k_pick, (n_tracks,)), min(I, n_tracks))[1]
-    states, reported = _recorded_window(traffic, cfg, row, pick)
+    states, reported = _recorded_window(traffic, cfg, start, pick)
     active = member[pick]
-    if I > n_tracks:  # fewer usable aircraft than slots: pad with inactive copies
+    if I > n_tracks:  # fewer usable flights than slots: pad with inactive copies
         pad = I - n_tracks
         states = jnp.concatenate([states, jnp.repeat(states[:, :1], pad, 1)], 1)
         reported = jnp.concatenate([reported, jnp.repeat(reported[:, :1], pad, 1)], 1)
@@ -481,9 +495,9 @@ def _replay_transplant(key, cfg: ScenarioConfig, uav_state, uav_goal, uav_active
     def one(k):
         ks = jax.random.split(k, 7)
         _, step, nominal, v_uav = _anchor(ks[0], ks[1], cfg, uav_state, uav_goal, uav_active)
-        row = jax.random.randint(ks[2], (), 0, len(traffic.starts))
-        track_ = jax.random.categorical(ks[3], jnp.where(jnp.asarray(traffic.members)[row], 0.0, -jnp.inf))
-        states, reported = _recorded_window(traffic, cfg, row, track_[None])
+        start = _window_start(traffic, jax.random.randint(ks[2], (), 0, traffic.n_windows))
+        track_ = jax.random.categorical(ks[3], jnp.where(_members(traffic, start), 0.0, -jnp.inf))
+        states, reported = _recorded_window(traffic, cfg, start, track_[None])
         states, reported = states[:, 0], reported[:, 0]
         psi = jax.random.uniform(ks[4], maxval=2 * math.pi)
         turn = jnp.array([[jnp.cos(psi), -jnp.sin(psi)], [jnp.sin(psi), jnp.cos(psi)]])

@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .adsb import FT, Recording, resample
+from .adsb import FT
+from .recording import Recording, resample
 from .safety import SafetyConfig, well_clear_violation
 
 NM = 1852.0
