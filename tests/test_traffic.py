@@ -32,20 +32,21 @@ def brute_force_los(s, cfg):
     return out
 
 
-@pytest.fixture(scope="module")
-def example():
-    return states(read_recording(EXAMPLE))
-
-
-def test_loss_of_separation_equals_brute_force_whatever_the_block(example):
-    cfg = TrafficConfig(horizontal=3000.0, vertical=300.0, block=3)  # 8 aircraft: blocks of 3, padded
-    reference = brute_force_los(example, cfg)
+def test_loss_of_separation_equals_brute_force_whatever_the_blocks():
+    recording = read_recording(EXAMPLE)
+    cfg = TrafficConfig(horizontal=3000.0, vertical=300.0)
+    reference = brute_force_los(states(recording), cfg)
     assert reference  # the example has losses at these minima: the test can fail
-    for block in (3, 256):
-        rows, per_step = detect(example, TrafficConfig(horizontal=3000.0, vertical=300.0, block=block))
+    whole = None
+    # 8 aircraft: blocks of 3, padded; blocks of time far shorter than the recording's 1,200 s
+    for block, time_block in ((3, 1800.0), (256, 1800.0), (3, 97.0)):
+        rows, per_step = detect(recording, TrafficConfig(horizontal=3000.0, vertical=300.0, block=block,
+                                                         time_block=time_block))
         got = {(r["aircraft_a"], r["aircraft_b"]): r["los_s"] for r in rows if r["los_s"] > 0}
         assert got == reference, block
         assert per_step.sum() == sum(reference.values())
+        whole = whole or rows
+        assert rows == whole, (block, time_block)  # every column: the same first, last and closest steps
     first = next(r for r in rows if r["los_s"] > 0)
     assert first["los_start_s"] <= first["closest_at_s"] <= first["los_end_s"]
     assert first["min_horizontal_m"] < cfg.horizontal

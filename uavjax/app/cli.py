@@ -244,15 +244,16 @@ def report(args: list[str]) -> None:
 
 
 def traffic(args: list[str]) -> None:
-    """`uavjax traffic RECORDING.csv`: exit 0, 3 for a recording that cannot be used."""
+    """`uavjax traffic RECORDING`: exit 0, 3 for a recording that cannot be used."""
     parser = _Parser(prog="uavjax traffic", description="Conflict detection over a whole ADS-B recording.")
-    parser.add_argument("recording", help="OpenSky/traffic CSV (the columns of scenario=replay)")
+    parser.add_argument("recording", help="ADS-B recording in any format of scenario=replay (docs/models.md)")
     parser.add_argument("--out", default="traffic", help="output folder (default ./traffic)")
     parser.add_argument("--horizontal-nm", type=float, default=5.0, help="horizontal minimum, NM (default 5)")
     parser.add_argument("--vertical-ft", type=float, default=1000.0, help="vertical minimum, ft (default 1000)")
     parser.add_argument("--lookahead", type=float, default=300.0, help="s ahead for predicted conflicts (300)")
     parser.add_argument("--dt", type=float, default=1.0, help="s between steps (default 1)")
-    parser.add_argument("--block", type=int, default=256, help="aircraft per block of pairs (memory)")
+    parser.add_argument("--block", type=int, default=256, help="flights per block of pairs (memory)")
+    parser.add_argument("--time-block", type=float, default=1800.0, help="s of the recording at once (memory; 1800)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-plot", action="store_true")
     a = parser.parse_args(args)
@@ -262,7 +263,7 @@ def traffic(args: list[str]) -> None:
     from .recorded import run_traffic
 
     try:
-        cfg = TrafficConfig(a.dt, a.horizontal_nm * NM, a.vertical_ft * FT, a.lookahead, a.block)
+        cfg = TrafficConfig(a.dt, a.horizontal_nm * NM, a.vertical_ft * FT, a.lookahead, a.block, a.time_block)
         run_traffic(a.recording, Path(a.out), cfg, progress=not a.quiet, plot=not a.no_plot)
     except (RecordingError, ValueError) as e:
         print(f"uavjax traffic: {str(e).splitlines()[0]}", file=sys.stderr)

@@ -81,7 +81,7 @@ def ours(times, pos, vel, block=256):
     from uavjax.sim.traffic import TrafficConfig, TrafficStates, detect
 
     s = TrafficStates(times, pos.astype(np.float32), vel.astype(np.float32), np.ones(pos.shape[:2], bool),
-                      tuple(str(i) for i in range(pos.shape[1])))
+                      tuple(str(i) for i in range(pos.shape[1])), np.arange(pos.shape[1]))
     t0 = time.perf_counter()  # the compile of the block function counts: it is part of every run
     rows, _ = detect(s, TrafficConfig(block=block))
     seconds = time.perf_counter() - t0

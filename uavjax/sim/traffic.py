@@ -9,10 +9,12 @@ outside a track's span and across gaps over 30 s). At each step and for each pai
   straight-line motion, the horizontal and the vertical intrusion intervals overlap
   within [0, lookahead] s (horizontal: the pair's closest point of approach is inside
   the horizontal minimum; vertical: |Δz + Δv_z t| < vertical).
-Pairs go by blocks of `block` x `block` aircraft, each block one compiled call over all
-steps that returns per pair only its summary (steps in LoS, first and last of them, the
-smallest horizontal distance while vertically within the minimum and when it came), so
-memory stays bounded for 10,000 aircraft.
+The recording goes by blocks of `time_block` s, and within each block its pairs by blocks
+of `block` x `block` flights, each one compiled call over the block's steps that returns
+per pair only its summary (steps in LoS, first and last of them, the smallest horizontal
+distance while vertically within the minimum and when it came); the summaries of a pair
+of aircraft are merged over the blocks. Memory stays bounded for days of 10,000 aircraft:
+it grows with the flights in the air at once, not with the recording's span.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .adsb import FT
-from .recording import Recording, resample
+from .recording import RecordedTrack, Recording, resample
 from .safety import SafetyConfig, well_clear_violation
 
 NM = 1852.0
@@ -34,16 +36,18 @@ NM = 1852.0
 @dataclass(frozen=True)
 class TrafficConfig:
     """dt: s between steps; horizontal, vertical: separation minima (m); lookahead: s of the
-    state-based conflict test; block: aircraft per block of pairs."""
+    state-based conflict test; block: flights per block of pairs; time_block: s of the
+    recording's grid held at once."""
 
     dt: float = 1.0
     horizontal: float = 5 * NM
     vertical: float = 1000 * FT
     lookahead: float = 300.0
     block: int = 256
+    time_block: float = 1800.0
 
     def __post_init__(self):
-        for name in ("dt", "horizontal", "vertical", "lookahead"):
+        for name in ("dt", "horizontal", "vertical", "lookahead", "time_block"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"traffic.{name}: must be > 0, got {getattr(self, name)!r}")
         if self.block < 1:
@@ -53,30 +57,39 @@ class TrafficConfig:
 @dataclass(frozen=True)
 class TrafficStates:
     """times: (T,) s; pos: (T, N, 3) m east, north, altitude; vel: (T, N, 3) m/s east,
-    north, up; valid: (T, N) bool; icao24: (N,)."""
+    north, up; valid: (T, N) bool; icao24: (N,); aircraft: (N,) int, each column's index
+    into `Recording.names` (a column is a flight)."""
 
     times: np.ndarray
     pos: np.ndarray
     vel: np.ndarray
     valid: np.ndarray
     icao24: tuple
+    aircraft: np.ndarray
 
 
-def states(recording: Recording, dt: float = 1.0) -> TrafficStates:
-    """Every track of the recording on one grid of `dt` s: east, north of the local ENU
-    frame and the ALTITUDE (not ENU up: 100 km from the reference the tangent plane lies
-    780 m under the ellipsoid, and two aircraft 5 NM apart there differ by 145 m in up at
-    the same altitude, half the vertical minimum)."""
-    import pymap3d
-
-    end = max(float(t.time[-1]) for t in recording.tracks)
-    times = np.arange(0.0, end + 1e-9, dt)
-    parts = [resample(t, times) for t in recording.tracks]
-    truth = np.stack([p[0] for p in parts], axis=1)  # (T, N, 6)
-    valid = np.stack([p[1] for p in parts], axis=1)
-    pos = truth[..., :3].copy()
-    pos[..., 2] = pymap3d.enu2geodetic(pos[..., 0], pos[..., 1], pos[..., 2], *recording.reference)[2]
-    return TrafficStates(times, pos, truth[..., 3:], valid, tuple(t.icao24 for t in recording.tracks))
+def states(recording: Recording, dt: float = 1.0, steps: tuple[int, int] | None = None,
+           enu: np.ndarray | None = None) -> TrafficStates:
+    """The flights of the recording on steps [lo, hi) of one grid of `dt` s (default: the
+    whole recording), the flights outside them left out: east, north of the local ENU frame
+    and the ALTITUDE (not ENU up: 100 km from the reference the tangent plane lies 780 m
+    under the ellipsoid, and two aircraft 5 NM apart there differ by 145 m in up at the same
+    altitude, half the vertical minimum). `enu`: `recording.enu()`, when the caller has it."""
+    lo, hi = steps if steps is not None else (0, int(np.floor(recording.time.max() / dt + 1e-9)) + 1)
+    times = np.arange(lo, hi) * dt
+    if enu is None:
+        enu = recording.enu()
+    first, last = recording.time[recording.flight[:-1]], recording.time[recording.flight[1:] - 1]
+    inside = np.flatnonzero((last >= times[0]) & (first <= times[-1]))
+    parts = []
+    for k in inside:
+        rows = slice(recording.flight[k], recording.flight[k + 1])
+        position = np.c_[enu[rows, :2], recording.altitude[rows]]
+        parts.append(resample(RecordedTrack("", recording.time[rows], position, recording.vel[rows]), times))
+    truth = np.stack([p[0] for p in parts], axis=1) if parts else np.zeros((len(times), 0, 6))
+    valid = np.stack([p[1] for p in parts], axis=1) if parts else np.zeros((len(times), 0), bool)
+    return TrafficStates(times, truth[..., :3], truth[..., 3:], valid, tuple(recording.icao24(k) for k in inside),
+                         recording.aircraft[inside])
 
 
 def pair_step(cfg: TrafficConfig, pa, va, pb, vb):
@@ -138,33 +151,69 @@ def block_summary(cfg: TrafficConfig, index_a, index_b, pos_a, vel_a, valid_a, p
     return carry, per_step
 
 
-def detect(s: TrafficStates, cfg: TrafficConfig, progress=lambda done, total: None) -> tuple[list[dict], np.ndarray]:
-    """(one row per pair that lost separation, was in predicted conflict or lost well
-    clear; LoS pairs per step (T,)). Pairs i < j, by blocks; `progress(done, total)`."""
-    n, b = s.pos.shape[1], cfg.block
-    starts = list(range(0, n, b))
-    jobs = [(i, j) for i in starts for j in starts if j >= i]
-    pad = lambda a, lo: np.concatenate([a[:, lo:lo + b], np.zeros((a.shape[0], b - min(b, a.shape[1] - lo))
-                                                                     + a.shape[2:], a.dtype)], axis=1)
-    rows, per_step = [], np.zeros(len(s.times), np.int64)
-    for done, (i, j) in enumerate(jobs):
-        args = [pad(x, lo) for lo in (i, j) for x in (s.pos, s.vel, s.valid)]  # padding: never valid
-        a_idx, b_idx = np.arange(i, i + b)[:, None], np.arange(j, j + b)[None, :]
-        (los_n, wcv_n, conf_n, first, last, best, when), los_t = jax.device_get(
-            block_summary(cfg, a_idx[:, 0], b_idx[0], *args))
-        keep = (los_n > 0) | (conf_n > 0) | (wcv_n > 0)
-        per_step += los_t
-        for a, c in zip(*np.nonzero(keep)):
-            ia, ib = int(a_idx[a, 0]), int(b_idx[0, c])
-            rows.append({
-                "aircraft_a": s.icao24[ia], "aircraft_b": s.icao24[ib],
-                "los_s": float(los_n[a, c] * cfg.dt),
-                "los_start_s": float(s.times[first[a, c]]) if first[a, c] >= 0 else None,
-                "los_end_s": float(s.times[last[a, c]]) if last[a, c] >= 0 else None,
-                "min_horizontal_m": float(best[a, c]) if np.isfinite(best[a, c]) else None,
-                "closest_at_s": float(s.times[when[a, c]]) if when[a, c] >= 0 else None,
-                "well_clear_loss_s": float(wcv_n[a, c] * cfg.dt),
-                "conflict_s": float(conf_n[a, c] * cfg.dt),
-            })
-        progress(done + 1, len(jobs))
+def detect(source: Recording | TrafficStates, cfg: TrafficConfig,
+           progress=lambda done, total: None) -> tuple[list[dict], np.ndarray]:
+    """(one row per pair of aircraft that lost separation, was in predicted conflict or
+    lost well clear, in the order of the aircraft; LoS pairs per step (T,)). A recording
+    goes by blocks of time and of flights (module docstring), states on one grid (their
+    columns the aircraft) by blocks of flights; `progress(done, total)` in blocks of time."""
+    if isinstance(source, TrafficStates):
+        n_steps = span = len(source.times)
+        names, blocks = source.icao24, [(0, lambda: source)]
+    else:
+        n_steps = int(np.floor(source.time.max() / cfg.dt + 1e-9)) + 1
+        span = max(1, int(round(cfg.time_block / cfg.dt)))
+        enu = source.enu()
+        names = source.names
+        blocks = [(lo, lambda lo=lo: states(source, cfg.dt, (lo, min(lo + span, n_steps)), enu))
+                  for lo in range(0, n_steps, span)]
+    b, n_aircraft = cfg.block, len(names)
+    merged: dict[tuple[int, int], list] = {}
+    # the closest approach of every pair that was ever vertically within the minimum, as
+    # (pair code ka * A + kb, distance, step): a pair's may lie in a block where it had no
+    # conflict
+    closest = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64))
+    per_step = np.zeros(n_steps, np.int64)
+    for done, (lo, block_states) in enumerate(blocks):
+        s = block_states()
+        n, t = s.pos.shape[1], len(s.times)
+        starts = list(range(0, n, b))
+        found = [closest]
+        # every block of time padded to `span` steps and of flights to `b`, never valid: one compile
+        pad = lambda a, at: np.pad(a[:, at:at + b], [(0, span - t), (0, b - min(b, n - at))] + [(0, 0)] * (a.ndim - 2))
+        for i in starts:
+            for j in (j for j in starts if j >= i):
+                idx_a, idx_b = (np.pad(s.aircraft[at:at + b], (0, b - min(b, n - at)), constant_values=-1 - k)
+                                for k, at in ((0, i), (1, j)))
+                args = [pad(x, at) for at in (i, j) for x in (s.pos, s.vel, s.valid)]
+                (los_n, wcv_n, conf_n, first, last, best, when), los_t = jax.device_get(
+                    block_summary(cfg, idx_a, idx_b, *args))
+                per_step[lo:lo + t] += los_t[:t]
+                near = np.nonzero(np.isfinite(best))
+                found.append((idx_a[near[0]] * n_aircraft + idx_b[near[1]], best[near], lo + when[near]))
+                for a, c in zip(*np.nonzero((los_n > 0) | (conf_n > 0) | (wcv_n > 0))):
+                    key = (int(idx_a[a]), int(idx_b[c]))
+                    m = merged.setdefault(key, [0, 0, 0, -1, -1, np.inf, -1, None])  # best: `closest`
+                    m[0] += int(los_n[a, c])
+                    m[1] += int(wcv_n[a, c])
+                    m[2] += int(conf_n[a, c])
+                    if first[a, c] >= 0:
+                        if m[3] < 0:
+                            m[3], m[7] = lo + int(first[a, c]), float(s.pos[first[a, c], i + a, 2])
+                        m[4] = lo + int(last[a, c])
+        code, dist, step = (np.concatenate(x) for x in zip(*found))
+        order = np.lexsort((step, dist, code))  # per pair the nearest, the first of equals
+        keep = order[np.r_[True, code[order][1:] != code[order][:-1]]]
+        closest = code[keep], dist[keep], step[keep]
+        progress(done + 1, len(blocks))
+    for (ka, kb), m in merged.items():
+        at_ = np.searchsorted(closest[0], ka * n_aircraft + kb)
+        if at_ < len(closest[0]) and closest[0][at_] == ka * n_aircraft + kb:
+            m[5], m[6] = float(closest[1][at_]), int(closest[2][at_])
+    at = lambda step: float(step * cfg.dt) if step >= 0 else None
+    rows = [{"aircraft_a": names[ka], "aircraft_b": names[kb], "los_s": float(m[0] * cfg.dt),
+             "los_start_s": at(m[3]), "los_end_s": at(m[4]),
+             "min_horizontal_m": m[5] if np.isfinite(m[5]) else None, "closest_at_s": at(m[6]),
+             "well_clear_loss_s": float(m[1] * cfg.dt), "conflict_s": float(m[2] * cfg.dt), "los_altitude_m": m[7]}
+            for (ka, kb), m in sorted(merged.items())]
     return rows, per_step
