@@ -170,3 +170,119 @@ def test_a_recording_too_big_for_the_grid_is_one_clear_error(busy_corner, monkey
     with pytest.raises(ValueError, match=r"scenario.recording: its 12 flights span 4800 steps of 1 s, .* GiB on the "
                                          r"grid, over the limit of .* crop the recording"):
         replay_traffic(replay(busy_corner[0], horizon=101))
+
+
+def test_scenarios_are_the_ones_sampled_before_the_flights_were_ragged(busy_corner):
+    """tests/data/replay_before.npz: 8 scenarios of each placement sampled from this
+    recording (key 7) when every track lay on one dense grid over the whole recording, at
+    the tests' XLA optimisation level (0: another level rounds the sampled UAV routes
+    differently in the last bit)."""
+    before = np.load("tests/data/replay_before.npz")
+    for placement, kw in (("in_place", {}), ("transplant", dict(band=(0, 12000)))):
+        s = jax.device_get(sample(jax.random.key(7), replay(busy_corner[0], placement=placement, **kw), 8))
+        for f in dataclasses.fields(s):
+            got, want = getattr(s, f.name), before.get(f"{placement}/{f.name}")
+            if got is None:
+                continue  # e.g. weight: the uncor family's only
+            np.testing.assert_array_equal(got, want, err_msg=f.name)
+
+
+def _as_formats(csv_path, out):
+    """The rows of a recording in today's CSV columns written as CSV.gz, OpenSky state
+    vectors (plus a row on the ground and a repeated position, both dropped), the traffic
+    library's JSON and parquet."""
+    import csv
+    import gzip
+    import json
+
+    with open(csv_path) as f:
+        rows = list(csv.DictReader(f))
+    paths = {"csv.gz": out / "rec.csv.gz"}
+    paths["csv.gz"].write_bytes(gzip.compress(open(csv_path, "rb").read()))
+    cols = "time,icao24,lat,lon,velocity,heading,vertrate,callsign,onground,alert,spi,squawk,baroaltitude," \
+           "geoaltitude,lastposupdate,lastcontact"
+    lines = []
+    for r in rows + rows[:1]:  # the first row again: its position not updated, dropped
+        si = [repr(float(r["altitude"]) * FT), repr(float(r["groundspeed"]) * KT),
+              repr(float(r["vertical_rate"]) * FT / 60.0)]
+        t = float(r["timestamp"])
+        lines.append(f"{t + 4.5},{r['icao24']},{r['latitude']},{r['longitude']},{si[1]},{r['track']},{si[2]},TEST,"
+                     f"False,False,False,1200,{si[0]},{si[0]},{t},{t + 4.0}")
+    lines.append(lines[0].replace("False,False,False", "True,False,False").replace(",TEST,", ",GROUND,"))
+    paths["opensky"] = out / "states.csv"
+    paths["opensky"].write_text(cols + "\n" + "\n".join(lines) + "\n")
+    records = [{"timestamp": int(float(r["timestamp"]) * 1000), "icao24": r["icao24"],
+                **{k: float(r[k]) for k in ("latitude", "longitude", "groundspeed", "track", "vertical_rate",
+                                             "altitude")}, "callsign": "TEST"} for r in rows]
+    paths["traffic_json"] = out / "sample.json"
+    paths["traffic_json"].write_text(json.dumps(records))
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    table = {"timestamp": pa.array([int(float(r["timestamp"])) for r in rows], pa.timestamp("s", tz="UTC")),
+             "icao24": pa.array([r["icao24"] for r in rows])}
+    table.update({k: pa.array([float(r[k]) for r in rows]) for k in ("latitude", "longitude", "altitude",
+                                                                       "groundspeed", "track", "vertical_rate")})
+    paths["parquet"] = out / "rec.parquet"
+    pq.write_table(pa.table(table), paths["parquet"])
+    return {k: str(v) for k, v in paths.items()}
+
+
+def test_each_format_gives_the_recording_and_the_placement_of_the_csv(busy_corner, tmp_path):
+    from uavjax.sim.recording import read_recording
+
+    path = busy_corner[0]
+    csv_rec = read_recording(path)
+    placed = replay_traffic(replay(path, placement="transplant", band=(0, 12000)))
+    expected = {"csv.gz": "csv.gz", "opensky": "opensky", "traffic_json": "traffic_json", "parquet": "parquet (csv)"}
+    for name, other in _as_formats(path, tmp_path).items():
+        rec = read_recording(other)
+        assert rec.format == expected[name]
+        for field in ("time", "lat", "lon", "altitude", "vel", "flight", "aircraft"):
+            np.testing.assert_array_equal(getattr(rec, field), getattr(csv_rec, field), err_msg=f"{name}: {field}")
+        assert (rec.names, rec.reference, rec.t0) == (csv_rec.names, csv_rec.reference, csv_rec.t0)
+        if name == "opensky":
+            assert rec.dropped == {"on_ground": 1, "non_monotonic_time": 1}
+        theirs = replay_traffic(replay(other, placement="transplant", band=(0, 12000)))
+        for field in ("truth", "reported", "offset", "member_lo", "member_hi", "window_lo", "window_count"):
+            np.testing.assert_array_equal(getattr(theirs, field), getattr(placed, field), err_msg=f"{name}: {field}")
+        assert theirs.report["format"] == expected[name]
+
+
+def test_two_flights_a_year_apart_replay_in_memory_of_their_rows(tmp_path):
+    t = np.arange(0.0, 400.0)
+    year = 365 * 86400.0
+    rows = straight_track("aaaaaa", (0, 0), 90, 60, 500, t, 200)
+    later = [(t_ + year, r.replace(f"{t_:.0f},", f"{t_ + year:.0f},", 1))
+             for t_, r in straight_track("aaaaaa", (0, 0), 0, 70, 600, t, 200)]
+    path = write(tmp_path / "year.csv", [rows, later])
+    traffic = replay_traffic(replay(path, placement="transplant", n_uavs=(1, 1), n_intruders=(1, 1)))
+    assert traffic.report["aircraft"] == 1 and traffic.report["tracks"] == 2 and traffic.report["usable"] == 2
+    assert traffic.report["span_s"] > year and traffic.truth.shape == (800, 6)  # 2 x 400 steps, not a year's
+    s = jax.device_get(sample(jax.random.key(5), replay(path, placement="transplant", n_uavs=(1, 1),
+                                                        n_intruders=(1, 1)), 16))
+    speeds = np.round(np.linalg.norm(s.intruder[:, :, 0, 3:5], axis=-1))
+    assert set(np.unique(speeds)) == {60.0, 70.0}  # windows of either flight
+
+
+def test_reading_is_cached_and_a_changed_file_is_read_again(tmp_path, monkeypatch):
+    import os
+
+    from uavjax.sim import csvscan
+    from uavjax.sim.recording import read_recording
+
+    monkeypatch.setenv("UAVJAX_CACHE", str(tmp_path / "cache"))
+    t = np.arange(0.0, 50.0)
+    path = write(tmp_path / "c.csv", [straight_track("aaaaaa", (0, 0), 90, 60, 500, t, 0)])
+    first = read_recording(path)
+    monkeypatch.setattr(csvscan, "scan", lambda *a, **k: pytest.fail("parsed again"))
+    again = read_recording(path)
+    np.testing.assert_array_equal(again.time, first.time)
+    np.testing.assert_array_equal(again.lat, first.lat)
+    assert again.names == first.names and again.format == first.format
+    monkeypatch.undo()
+    monkeypatch.setenv("UAVJAX_CACHE", str(tmp_path / "cache"))
+    write(tmp_path / "c.csv", [straight_track("aaaaaa", (0, 0), 90, 60, 500, t[:30], 0)])
+    os.utime(path, ns=(os.stat(path).st_atime_ns, os.stat(path).st_mtime_ns + 10**9))
+    assert len(read_recording(path).time) == 30
+    assert len(list((tmp_path / "cache" / "recordings").iterdir())) == 1  # the old entry replaced

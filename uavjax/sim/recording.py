@@ -324,6 +324,7 @@ def _json_rows(path: str, buf: np.ndarray, keys: _Keys) -> tuple[_Rows, Format]:
 
 def _parquet_rows(path: str, keys: _Keys) -> tuple[_Rows, Format]:
     try:
+        import pyarrow as pa
         import pyarrow.compute as pc
         import pyarrow.parquet as pq
     except ImportError:
@@ -337,9 +338,11 @@ def _parquet_rows(path: str, keys: _Keys) -> tuple[_Rows, Format]:
         if k == 1:
             continue
         col = table[name]
-        if col.type.__class__.__name__ == "TimestampType":
-            col = pc.divide(pc.cast(pc.cast(col, "timestamp[us, tz=UTC]"), "int64"), 1e6)
-        values[:, k] = col.to_numpy(zero_copy_only=False).astype(float)
+        if pa.types.is_timestamp(col.type):  # an instant, whatever its zone: its count of units since 1970 UTC
+            per_s = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}[col.type.unit]
+            values[:, k] = col.cast(pa.int64()).to_numpy(zero_copy_only=False) / per_s
+        else:
+            values[:, k] = col.to_numpy(zero_copy_only=False).astype(float)
     if fmt.onground in schema.names:
         values[:, 1] = table[fmt.onground].to_numpy(zero_copy_only=False).astype(float)
     texts = pc.fill_null(table["icao24"].cast("string"), "").to_numpy(zero_copy_only=False)
@@ -473,7 +476,7 @@ def _load_cached(path: str, progress) -> dict:
         pass
     out = _read(path, progress)
     try:
-        tmp = here.with_name(here.name + f".tmp{os.getpid()}")
+        tmp = here.with_name(f".incoming-{os.getpid()}-{here.name}")
         tmp.mkdir(parents=True, exist_ok=True)
         for k in ARRAYS:
             np.save(tmp / f"{k}.npy", out[k])
