@@ -1,5 +1,5 @@
 # The two commands of the README. Each creates its own virtual environment in .venv;
-# `test` also installs the optional extras (Ray, the Ray and Slurm launchers, BlueSky)
+# `test` also installs the optional extras (Ray, the Ray and Slurm launchers, BlueSky, pyarrow)
 # so that their tests run, and runs the test files on every core (pytest-xdist; a file's
 # tests share one worker: tests/conftest.py).
 PYTHON ?= python3
@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/pip install --quiet ".[test,ray,slurm,traffic]"
+	$(BIN)/pip install --quiet ".[test,ray,slurm,traffic,archive]"
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
@@ -29,6 +29,7 @@ test: $(VENV)/.installed-test
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.tracking
 	$(BIN)/python -m uavjax.bench.encounters
+	$(BIN)/python -m uavjax.bench.replay
 	$(BIN)/python -m uavjax.bench.eval
 	$(BIN)/python -m uavjax.bench.verify
 	$(BIN)/python -m uavjax.bench.warmstart

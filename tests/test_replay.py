@@ -268,7 +268,7 @@ def test_two_flights_a_year_apart_replay_in_memory_of_their_rows(tmp_path):
 def test_reading_is_cached_and_a_changed_file_is_read_again(tmp_path, monkeypatch):
     import os
 
-    from uavjax.sim import csvscan
+    from uavjax.sim import csvscan, recording
     from uavjax.sim.recording import read_recording
 
     monkeypatch.setenv("UAVJAX_CACHE", str(tmp_path / "cache"))
@@ -276,6 +276,7 @@ def test_reading_is_cached_and_a_changed_file_is_read_again(tmp_path, monkeypatc
     path = write(tmp_path / "c.csv", [straight_track("aaaaaa", (0, 0), 90, 60, 500, t, 0)])
     first = read_recording(path)
     monkeypatch.setattr(csvscan, "scan", lambda *a, **k: pytest.fail("parsed again"))
+    recording._RECENT.clear()  # as a new process: only the cache on disk
     again = read_recording(path)
     np.testing.assert_array_equal(again.time, first.time)
     np.testing.assert_array_equal(again.lat, first.lat)

@@ -556,8 +556,11 @@ def print_summary(s: dict, console) -> None:
         from ..sim.replay import left_out
 
         why = left_out(replay)
-        t.add_row(f"recorded tracks usable ({replay['placement']})",
+        t.add_row(f"recorded flights usable ({replay['placement']})",
                   f"{replay['usable']} of {replay['tracks']}" + (f" ({why})" if why else ""))
+        if "format" in replay:  # runs written before flights and formats say neither
+            t.add_row("  recording", f"{replay['format']}, {replay['aircraft']:,} aircraft, "
+                                     f"{replay['span_s'] / 86400:.3g} days")
         t.add_row("  stale reports dropped", f"{replay['stale_reports']:,}")
     c = s.get("certification")
     if c:

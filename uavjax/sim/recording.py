@@ -22,6 +22,7 @@ file is read again.
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import hashlib
 import json
@@ -119,12 +120,18 @@ class Recording:
     def icao24(self, k: int) -> str:
         return self.names[int(self.aircraft[k])]
 
-    def enu(self, reference=None) -> np.ndarray:
-        """(R, 3) m east, north, up about `reference` (default: `self.reference`) on WGS-84."""
+    def enu(self, reference=None, rows=None) -> np.ndarray:
+        """(R, 3) m east, north, up of the rows (default: all; else an index or mask) about
+        `reference` (default: `self.reference`) on WGS-84; by blocks of rows, to bound
+        pymap3d's temporaries (the same values: it works element by element)."""
         import pymap3d
 
-        e, n, u = pymap3d.geodetic2enu(self.lat, self.lon, self.altitude, *(reference or self.reference))
-        return np.stack([e, n, u], -1)
+        lat, lon, alt = (a if rows is None else a[rows] for a in (self.lat, self.lon, self.altitude))
+        out = np.empty((len(lat), 3))
+        for lo in range(0, len(lat), 1 << 20):
+            s = slice(lo, lo + (1 << 20))
+            out[s] = np.stack(pymap3d.geodetic2enu(lat[s], lon[s], alt[s], *(reference or self.reference)), -1)
+        return out
 
     @property
     def tracks(self) -> tuple[RecordedTrack, ...]:
@@ -175,12 +182,12 @@ def _bytes(path: str, update) -> np.ndarray:
                 done += n
                 update(done, 2 * size)
             return buf[:done]
-        parts, done = [], 0
+        data = bytearray()
         with gzip.GzipFile(fileobj=f) as z:
             while block := z.read(64 << 20):
-                parts.append(block)
+                data += block
                 update(f.tell(), 2 * size)
-        return np.frombuffer(b"".join(parts), np.uint8)
+        return np.frombuffer(data, np.uint8)
 
 
 def _timestamp(text: str) -> float:
@@ -217,6 +224,7 @@ class _Keys:
 
     def __init__(self):
         self.long: dict[str, int] = {}
+        self.text: dict[int, str] = {}
 
     def pack(self, text: str) -> int:
         b = text.strip().lower().replace(" ", "").encode()
@@ -224,7 +232,9 @@ class _Keys:
             return 0
         if len(b) <= 8 and b[0] < 0x80 and b'"' not in b:
             return int.from_bytes(b, "big")
-        return self.long.setdefault(b.decode(), (1 << 63) + len(self.long))
+        k = self.long.setdefault(b.decode(), (1 << 63) + len(self.long))
+        self.text[k] = b.decode()
+        return k
 
     def pack_all(self, texts: np.ndarray) -> np.ndarray:
         unique, inverse = np.unique(texts.astype(str), return_inverse=True)
@@ -233,7 +243,7 @@ class _Keys:
     def name(self, k: int) -> str:
         if k < 1 << 63:
             return csvscan.unpack_key(k)
-        return next(t for t, v in self.long.items() if v == k)
+        return self.text[k]
 
 
 def _format_of(columns, path: str) -> Format:
@@ -314,8 +324,8 @@ def _json_rows(path: str, buf: np.ndarray, keys: _Keys) -> tuple[_Rows, Format]:
             for k in range(2, 8):
                 v = rec[fmt.columns[k]]
                 values[r, k] = np.nan if v is None else float(v)
-            if fmt.onground:
-                values[r, 1] = float(bool(rec.get(fmt.onground)))
+            ground = rec.get(fmt.onground) if fmt.onground else None
+            values[r, 1] = _flag(ground) if isinstance(ground, str) else float(bool(ground))
         except (KeyError, ValueError, TypeError):
             unparsable[r] = True
         texts[r] = str(rec.get("icao24") or "")
@@ -495,12 +505,27 @@ def read_recording(path: str | os.PathLike, reference: tuple[float, float, float
     """Read a recording in any of the formats (module docstring), cached; split its
     aircraft into flights at gaps over `flight_gap` s. A missing file, unknown columns or no
     usable row raise RecordingError. The default reference is the first kept row's lat/lon
-    at 0 m."""
+    at 0 m. The last two recordings read stay in memory (both placements of a run use one)."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise RecordingError(f"{path}: cannot be read ({'no such file' if not os.path.exists(path) else 'not a file'})")
     if not flight_gap > 0:
         raise ValueError(f"scenario.flight_gap: must be > 0 s, got {flight_gap!r}")
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns, float(flight_gap))
+    recording = _RECENT.pop(key, None) or _recording(path, float(flight_gap), progress)
+    _RECENT[key] = recording
+    while len(_RECENT) > 2:
+        _RECENT.pop(next(iter(_RECENT)))
+    if reference is not None:
+        recording = dataclasses.replace(recording, reference=tuple(float(x) for x in reference))
+    return recording
+
+
+_RECENT: dict = {}  # (path, size, mtime, flight gap) -> Recording, the last read first
+
+
+def _recording(path: str, flight_gap: float, progress) -> Recording:
     d = _load_cached(path, progress)
     time = np.asarray(d["time"])
     if not len(time):
@@ -512,10 +537,8 @@ def read_recording(path: str | os.PathLike, reference: tuple[float, float, float
     first = int(np.argmin(time))
     t0 = float(time[first])
     lat, lon = np.asarray(d["lat"]), np.asarray(d["lon"])
-    if reference is None:
-        reference = (float(lat[first]), float(lon[first]), 0.0)
     return Recording(time - t0, lat, lon, np.asarray(d["altitude"]), np.asarray(d["vel"]), flight,
-                     aircraft[flight[:-1]], tuple(d["names"]), tuple(float(x) for x in reference), t0,
+                     aircraft[flight[:-1]], tuple(d["names"]), (float(lat[first]), float(lon[first]), 0.0), t0,
                      int(d["rows_read"]), dict(d["dropped"]), d["format"])
 
 

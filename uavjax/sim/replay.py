@@ -92,6 +92,16 @@ def left_out(report: dict, zeros: bool = False) -> str:
     return ", ".join(f"{report[k]} {k.replace('_', ' ')}" for k in UNUSABLE if k in report and (zeros or report[k]))
 
 
+def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of an int array (n, k) in lexicographic order, and their counts
+    (np.unique(axis=0), by one lexsort)."""
+    if not len(a):
+        return a, np.zeros(0, np.int64)
+    a = a[np.lexsort(a.T[::-1])]
+    new = np.r_[True, np.any(a[1:] != a[:-1], 1)]
+    return a[new], np.diff(np.r_[np.flatnonzero(new), len(a)])
+
+
 def busiest_centre(recording: Recording, airspace, band) -> tuple[float, float]:
     """(lat, lon) deg of the centre of the airspace-sized box the most flights pass
     through within the altitude band. Boxes are searched on a grid of a quarter of the
@@ -100,17 +110,17 @@ def busiest_centre(recording: Recording, airspace, band) -> tuple[float, float]:
     import pymap3d
 
     cell = np.asarray(airspace[:2], float) / 4
-    low = (recording.altitude >= band[0]) & (recording.altitude <= band[1])
-    if not low.any():
+    low = np.flatnonzero((recording.altitude >= band[0]) & (recording.altitude <= band[1]))
+    if not len(low):
         raise ValueError(f"scenario.band: no aircraft of the recording flies within {tuple(band)} m of altitude")
-    enu = recording.enu()
-    cells = np.floor(enu[low, :2] / cell).astype(np.int64)
-    flight = np.repeat(np.arange(recording.n_flights), np.diff(recording.flight))[low]
-    pairs = np.unique(np.c_[flight, cells], axis=0)  # (flight, cell) once each
+    cells = np.floor(recording.enu(rows=low)[:, :2] / cell).astype(np.int64)
+    visits = np.c_[np.searchsorted(recording.flight, low, side="right") - 1, cells]  # (flight, cell)
+    visits = visits[np.r_[True, np.any(visits[1:] != visits[:-1], 1)]]  # a flight stays in a cell for a while
+    pairs, _ = _unique_rows(visits)
     corner = np.stack(np.meshgrid(np.arange(4), np.arange(4), indexing="ij"), -1).reshape(-1, 2)
     boxes = (pairs[:, None, 1:] - corner[None]).reshape(-1, 2)  # a box is named by its lowest cell
-    boxes = np.unique(np.c_[np.repeat(pairs[:, 0], len(corner)), boxes], axis=0)[:, 1:]
-    names, flights = np.unique(boxes, axis=0, return_counts=True)
+    boxes, _ = _unique_rows(np.c_[np.repeat(pairs[:, 0], len(corner)), boxes])  # (flight, box) once each
+    names, flights = _unique_rows(boxes[:, 1:])
     best = names[np.argmax(flights)]
     tied = names[(flights == flights.max()) & np.all(np.abs(names - best) <= 4, -1)]
     east, north = (tied.mean(0) + 2) * cell  # lowest cell + 2: the box's centre

@@ -1,7 +1,7 @@
 """Conflict detection over a whole recording: every pair of aircraft at every step.
 
-The recording's tracks are resampled onto one time grid (`adsb.resample`: linear, invalid
-outside a track's span and across gaps over 30 s). At each step and for each pair:
+The recording's flights are resampled onto one time grid (`recording.resample`: linear,
+invalid outside a flight's span and across gaps over 30 s). At each step and for each pair:
 - loss of separation (LoS): horizontal distance < `horizontal` and vertical < `vertical`
   (defaults 5 NM / 1,000 ft, the en-route minima; the UAV ones are in `SafetyConfig`);
 - DO-365 loss of well clear (`safety.well_clear_violation`);
