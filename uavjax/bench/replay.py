@@ -19,7 +19,9 @@ the same.
 
 Last line: ratio=<ours rows/s ÷ pandas' rows/s> rows=… aircraft=… span_days=…
 peak_rss_gib=… span_rss_ratio=<peak RSS over 10x the span ÷ this one's> ours_s=…
-pandas_s=… read_s=… place_s=… sample_s=… cached_ratio=<ours with the file's cache ÷ pandas>
+pandas_s=… read_s=… place_s=… sample_s=… compile_s=<the sampler's, of sample_s>
+cached_ratio=<ours with the file's cache ÷ pandas> ratio_without_compile=<ours less the
+sampler's compile ÷ pandas>
 
     python -m uavjax.bench.replay [--aircraft 5000] [--days 3] [--scenarios 4096]
 """
@@ -113,11 +115,16 @@ def child(path: str, scenarios: int) -> dict:
     cfgs = [ScenarioConfig(**base, placement=p) for p in replay.PLACEMENTS]
     placed = [replay.replay_traffic(c) for c in cfgs]
     t2 = time.perf_counter()
+    compile_s = 0.0
     for c in cfgs:  # by chunks, as `uavjax eval` samples (eval.chunk_size)
-        for start in range(0, scenarios, CHUNK):
-            jax.block_until_ready(sample(jax.random.key(0), c, min(CHUNK, scenarios - start), start))
+        n = min(CHUNK, scenarios)
+        t = time.perf_counter()
+        compiled = sample.lower(jax.random.key(0), c, n, 0).compile()
+        compile_s += time.perf_counter() - t
+        for start in range(0, scenarios, n):
+            jax.block_until_ready(compiled(jax.random.key(0), start))
     t3 = time.perf_counter()
-    return {"read_s": t1 - t0, "place_s": t2 - t1, "sample_s": t3 - t2, "seconds": t3 - t0,
+    return {"read_s": t1 - t0, "place_s": t2 - t1, "sample_s": t3 - t2, "compile_s": compile_s, "seconds": t3 - t0,
             "rows": int(len(recording.time)), "flights": recording.n_flights, "aircraft": len(recording.names),
             "usable": [p.report["usable"] for p in placed], "windows": [p.report["windows"] for p in placed],
             "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
@@ -178,8 +185,9 @@ def main(argv=None):
     print(f"ratio={ratio:.3f} rows={mine['rows']} aircraft={mine['aircraft']} span_days={args.days:g} "
           f"peak_rss_gib={mine['peak_rss_gib']:.2f} span_rss_ratio={spread['peak_rss_gib'] / mine['peak_rss_gib']:.3f} "
           f"ours_s={mine['seconds']:.2f} pandas_s={pandas_s:.2f} read_s={mine['read_s']:.2f} "
-          f"place_s={mine['place_s']:.2f} sample_s={mine['sample_s']:.2f} "
-          f"cached_ratio={pandas_s / cached['seconds']:.3f}")
+          f"place_s={mine['place_s']:.2f} sample_s={mine['sample_s']:.2f} compile_s={mine['compile_s']:.2f} "
+          f"cached_ratio={pandas_s / cached['seconds']:.3f} "
+          f"ratio_without_compile={pandas_s / (mine['seconds'] - mine['compile_s']):.3f}")
 
 
 if __name__ == "__main__":
