@@ -354,7 +354,7 @@ def _parquet_rows(path: str, keys: _Keys) -> tuple[_Rows, Format]:
         else:
             values[:, k] = col.to_numpy(zero_copy_only=False).astype(float)
     if fmt.onground in schema.names:
-        values[:, 1] = table[fmt.onground].to_numpy(zero_copy_only=False).astype(float)
+        values[:, 1] = pc.fill_null(table[fmt.onground], False).to_numpy(zero_copy_only=False).astype(float)
     texts = pc.fill_null(table["icao24"].cast("string"), "").to_numpy(zero_copy_only=False)
     return _Rows(values, np.zeros(table.num_rows, bool), keys.pack_all(texts)), fmt
 

@@ -277,6 +277,7 @@ def prepare(path: str, reference: tuple, dt: float, horizon: int, placement: str
         recording.vel, recording.flight, dt, n, float(band[0]), float(band[1]), float(half[0]), float(half[1]),
         transplant, min_span, bound)
     del enu
+    truth, reported = truth.copy(), reported.copy()  # the usable flights only, not the buffer for all of them
     outside = "outside_band" if transplant else "not_through_airspace"
     counts = np.bincount(why, minlength=4)
     report = {"aircraft": len(recording.names), "tracks": recording.n_flights, "too_short": int(counts[1]),
