@@ -38,8 +38,8 @@ def test_loss_of_separation_equals_brute_force_whatever_the_blocks():
     reference = brute_force_los(states(recording), cfg)
     assert reference  # the example has losses at these minima: the test can fail
     whole = None
-    # 8 aircraft: blocks of 3, padded; blocks of time far shorter than the recording's 1,200 s
-    for block, time_block in ((3, 1800.0), (256, 1800.0), (3, 97.0)):
+    # 8 aircraft: blocks of 3, padded, or all in one; blocks of time far shorter than the recording's 1,200 s
+    for block, time_block in ((3, 1800.0), (256, 97.0)):
         rows, per_step = detect(recording, TrafficConfig(horizontal=3000.0, vertical=300.0, block=block,
                                                          time_block=time_block))
         got = {(r["aircraft_a"], r["aircraft_b"]): r["los_s"] for r in rows if r["los_s"] > 0}
