@@ -27,7 +27,7 @@ _POW10 = np.array([10.0**k for k in range(23)])
 _COMMA, _NL, _CR, _SP, _TAB, _QUOTE = 44, 10, 13, 32, 9, 34
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _trim(buf, i, end):
     while i < end and (buf[i] == _SP or buf[i] == _TAB):
         i += 1
@@ -36,7 +36,7 @@ def _trim(buf, i, end):
     return i, end
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _number(buf, i, end):
     """(value, ok) of buf[i:end] by the exact fast path (module docstring)."""
     i, end = _trim(buf, i, end)
@@ -66,7 +66,7 @@ def _number(buf, i, end):
     return (-v if neg else v), True
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _digits(buf, i, n):
     v = 0
     for k in range(i, i + n):
@@ -130,7 +130,7 @@ def _iso(buf, i, end):
     return (whole * 10**decimals + frac) / _POW10[decimals], True
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _field_end(buf, i, hi):
     """End of the field starting at i (a quoted field may hold commas)."""
     quoted = False

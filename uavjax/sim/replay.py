@@ -137,9 +137,9 @@ def _grid_bound(time, flight, dt):
 
 
 @nb.njit(cache=True)
-def _place(time, east, north, altitude, vel, flight, dt, n, band_lo, band_hi, half_e, half_n, transplant,
-           min_span, bound):
-    """Every flight on the step grid over its span, its usable windows; see `prepare`."""
+def _place(time, state, flight, dt, n, band_lo, band_hi, half_e, half_n, transplant, min_span, bound):
+    """Every flight on the step grid over its span, its usable windows; see `prepare`.
+    state: (R, 6) [east, north, altitude, v_east, v_north, v_up] of the rows."""
     n_f = len(flight) - 1
     truth = np.empty((bound, 6), np.float32)
     reported = np.zeros(bound, np.bool_)
@@ -160,7 +160,7 @@ def _place(time, east, north, altitude, vel, flight, dt, n, band_lo, band_hi, ha
         steps = np.empty(hi - lo, np.int64)
         m = 0
         for r in range(lo, hi):
-            if r > lo and east[r] == east[r - 1] and north[r] == north[r - 1]:
+            if r > lo and state[r, 0] == state[r - 1, 0] and state[r, 1] == state[r - 1, 1]:
                 stale[f] += 1
                 continue
             s = np.int64(np.rint(time[r] / dt))
@@ -175,20 +175,17 @@ def _place(time, east, north, altitude, vel, flight, dt, n, band_lo, band_hi, ha
         report = np.zeros(size, np.bool_)
         for j in range(m):  # as np.interp between the snapped reports
             r = rows[j]
-            fp = (east[r], north[r], altitude[r], vel[r, 0], vel[r, 1], vel[r, 2])
             k0 = steps[j] - s0
-            for c in range(6):
-                grid[k0, c] = fp[c]
+            grid[k0] = state[r]
             valid[k0] = report[k0] = True
             if j + 1 < m:
                 q = rows[j + 1]
-                fq = (east[q], north[q], altitude[q], vel[q, 0], vel[q, 1], vel[q, 2])
                 x0, x1 = steps[j] * dt, steps[j + 1] * dt
                 ok = x1 - x0 <= _GAP
                 for g in range(steps[j] + 1, steps[j + 1]):
                     x = g * dt
                     for c in range(6):
-                        grid[g - s0, c] = (fq[c] - fp[c]) / (x1 - x0) * (x - x0) + fp[c]
+                        grid[g - s0, c] = (state[q, c] - state[r, c]) / (x1 - x0) * (x - x0) + state[r, c]
                     valid[g - s0] = ok
         if size < n:
             why[f] = 2
@@ -268,15 +265,16 @@ def prepare(path: str, reference: tuple, dt: float, horizon: int, placement: str
                          f"{bound * 25 / 2**30:.3g} GiB on the grid, over the limit of "
                          f"{MAX_GRID_BYTES / 2**30:.3g} GiB: crop the recording to a shorter time or a smaller "
                          f"area, or raise scenario.dt")
-    enu = recording.enu(centre)
+    state = np.empty((len(recording.time), 6))
+    state[:, :2] = recording.enu(centre)[:, :2]
+    state[:, 2], state[:, 3:] = recording.altitude, recording.vel
     half = np.asarray(airspace[:2], float) / 2
     transplant = placement == "transplant"
     min_span = horizon * dt if steps >= n else np.inf
     truth, reported, offset, first_step, length, runs, why, stale = _place(
-        recording.time, np.ascontiguousarray(enu[:, 0]), np.ascontiguousarray(enu[:, 1]), recording.altitude,
-        recording.vel, recording.flight, dt, n, float(band[0]), float(band[1]), float(half[0]), float(half[1]),
-        transplant, min_span, bound)
-    del enu
+        recording.time, state, recording.flight, dt, n, float(band[0]), float(band[1]), float(half[0]),
+        float(half[1]), transplant, min_span, bound)
+    del state
     truth, reported = truth.copy(), reported.copy()  # the usable flights only, not the buffer for all of them
     outside = "outside_band" if transplant else "not_through_airspace"
     counts = np.bincount(why, minlength=4)
