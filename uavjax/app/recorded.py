@@ -34,7 +34,9 @@ def run_traffic(path, out_dir: Path, cfg: TrafficConfig, progress: bool = True, 
     with Progress(TextColumn("traffic"), BarColumn(), MofNCompleteColumn(), TextColumn(f"blocks of {cfg.time_block:g} s"),
                   TimeRemainingColumn(), console=console, disable=not progress) as bar:
         task = bar.add_task("pairs", total=1)
-        rows, per_step = detect(recording, cfg, lambda done, total: bar.update(task, completed=done, total=total))
+        enu = recording.enu()  # for the detection and the figure
+        rows, per_step = detect(recording, cfg, lambda done, total: bar.update(task, completed=done, total=total),
+                                enu)
     columns = ("aircraft_a", "aircraft_b", "los_s", "los_start_s", "los_end_s", "min_horizontal_m", "closest_at_s",
                "well_clear_loss_s", "conflict_s")
     table = [{k: ("" if r[k] is None else r[k]) for k in columns} for r in rows]
@@ -64,7 +66,7 @@ def run_traffic(path, out_dir: Path, cfg: TrafficConfig, progress: bool = True, 
     }
     write_atomic(out_dir / "traffic.json", lambda f: f.write(json.dumps(summary, indent=1).encode()))
     if plot:
-        figure(out_dir / "traffic.png", recording, los_rows, per_step, cfg.dt)
+        figure(out_dir / "traffic.png", recording, enu, los_rows, per_step, cfg.dt)
     t = Table(title=f"uavjax traffic: {summary['aircraft']} aircraft, {summary['steps']} steps of {cfg.dt:g} s")
     t.add_column("")
     t.add_column("pairs", justify="right")
@@ -77,7 +79,7 @@ def run_traffic(path, out_dir: Path, cfg: TrafficConfig, progress: bool = True, 
     return summary
 
 
-def figure(path: Path, recording, los_rows, per_step, dt: float) -> None:
+def figure(path: Path, recording, enu, los_rows, per_step, dt: float) -> None:
     """The flights from above, those of aircraft in a pair that lost separation in red;
     LoS pairs over time."""
     import matplotlib
@@ -86,7 +88,6 @@ def figure(path: Path, recording, los_rows, per_step, dt: float) -> None:
     import matplotlib.pyplot as plt
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 5))
-    enu = recording.enu()
     thin = max(1, len(enu) // 200_000)  # an archive's rows, thinned for the drawing
     red = {r[k] for r in los_rows for k in ("aircraft_a", "aircraft_b")}
     for k in range(recording.n_flights):

@@ -47,7 +47,7 @@ CACHE_VERSION = 1
 class Format:
     """A column set: the names of the eight columns read, in the order time, icao24,
     latitude, longitude, altitude, ground speed, track, vertical rate; their factors to
-    m, m/s, m/s; the on-ground column if any; the time's unit in s."""
+    m, m/s, m/s; the on-ground column if any."""
 
     name: str
     columns: tuple[str, ...]
@@ -62,10 +62,9 @@ CSV = Format("csv", ("timestamp", "icao24", "latitude", "longitude", "altitude",
 OPENSKY = Format("opensky", ("lastposupdate", "icao24", "lat", "lon", "baroaltitude", "velocity", "heading",
                              "vertrate"), onground="onground")
 FORMATS = (CSV, OPENSKY)
-CSV_COLUMNS = CSV.columns
 REASONS = ("unparsable", "nan", "impossible_position", "impossible_altitude", "impossible_velocity", "no_icao24",
            "on_ground")
-# The bounds of a possible report, in the csv's units and in SI.
+# The bounds of a possible report (2,000 ft below sea level to 80,000 ft, 1,500 kt, 20,000 ft/min), in SI.
 MAX_ALTITUDE, MIN_ALTITUDE = 80000 * FT, -2000 * FT
 MAX_SPEED, MAX_CLIMB = 1500 * KT, 20000 * FT / 60.0
 
@@ -166,12 +165,10 @@ def _progress(label: str, enabled: bool | None):
     return bar, lambda done, total: bar.update(task, completed=done, total=total)
 
 
-def _bytes(path: str, update) -> np.ndarray:
+def _bytes(path: str, gz: bool, update) -> np.ndarray:
     """The file's bytes (gunzipped when it is gzip), read in blocks."""
     with open(path, "rb") as f:
-        gz = f.read(2) == b"\x1f\x8b"
         size = os.fstat(f.fileno()).st_size
-        f.seek(0)
         if not gz:
             buf = np.empty(size, np.uint8)
             view, done = memoryview(buf), 0
@@ -370,14 +367,15 @@ def _read(path: str, progress) -> dict:
             rows, fmt = _parquet_rows(path, keys)
             label = f"parquet ({fmt.name})"
         else:
-            buf = _bytes(path, update)
+            gz = magic[:2] == b"\x1f\x8b"
+            buf = _bytes(path, gz, update)
             if bytes(buf[:64]).lstrip()[:1] in (b"[", b"{"):
                 rows, fmt = _json_rows(path, buf, keys)
                 label = "traffic_json" if fmt is CSV else "opensky_json"
             else:
                 rows, fmt = _csv_rows(path, buf, keys, update)
                 label = fmt.name
-            label += ".gz" if magic[:2] == b"\x1f\x8b" else ""
+            label += ".gz" if gz else ""
             del buf
     v = rows.values
     reason = _reasons(v, rows.unparsable, rows.key, fmt.altitude_m, fmt.speed_ms, *fmt.climb_ms)

@@ -129,14 +129,6 @@ def busiest_centre(recording: Recording, airspace, band) -> tuple[float, float]:
 
 
 @nb.njit(cache=True)
-def _grid_bound(time, flight, dt):
-    total = 0
-    for f in range(len(flight) - 1):
-        total += np.int64(np.rint(time[flight[f + 1] - 1] / dt)) - np.int64(np.rint(time[flight[f]] / dt)) + 1
-    return total
-
-
-@nb.njit(cache=True)
 def _place(time, state, flight, dt, n, band_lo, band_hi, half_e, half_n, transplant, min_span, bound):
     """Every flight on the step grid over its span, its usable windows; see `prepare`.
     state: (R, 6) [east, north, altitude, v_east, v_north, v_up] of the rows."""
@@ -259,7 +251,9 @@ def prepare(path: str, reference: tuple, dt: float, horizon: int, placement: str
     centre = (*busiest_centre(recording, airspace, band), 0.0) if found else recording.reference
     n = horizon + 1
     steps = int(round(float(recording.time.max()) / dt)) + 1
-    bound = _grid_bound(recording.time, recording.flight, dt)
+    # the steps of every flight's span, snapped: the grid `_place` fills at most
+    snap = lambda rows: np.rint(recording.time[rows] / dt).astype(np.int64)
+    bound = int(np.sum(snap(recording.flight[1:] - 1) - snap(recording.flight[:-1]) + 1))
     if bound * 25 > MAX_GRID_BYTES:
         raise ValueError(f"scenario.recording: its {recording.n_flights} flights span {bound} steps of {dt:g} s, "
                          f"{bound * 25 / 2**30:.3g} GiB on the grid, over the limit of "

@@ -68,6 +68,11 @@ class TrafficStates:
     aircraft: np.ndarray
 
 
+def grid_steps(recording: Recording, dt: float) -> int:
+    """Steps of `dt` s from the recording's first report to its last."""
+    return int(np.floor(recording.time.max() / dt + 1e-9)) + 1
+
+
 def states(recording: Recording, dt: float = 1.0, steps: tuple[int, int] | None = None,
            enu: np.ndarray | None = None) -> TrafficStates:
     """The flights of the recording on steps [lo, hi) of one grid of `dt` s (default: the
@@ -75,7 +80,7 @@ def states(recording: Recording, dt: float = 1.0, steps: tuple[int, int] | None 
     and the ALTITUDE (not ENU up: 100 km from the reference the tangent plane lies 780 m
     under the ellipsoid, and two aircraft 5 NM apart there differ by 145 m in up at the same
     altitude, half the vertical minimum). `enu`: `recording.enu()`, when the caller has it."""
-    lo, hi = steps if steps is not None else (0, int(np.floor(recording.time.max() / dt + 1e-9)) + 1)
+    lo, hi = steps if steps is not None else (0, grid_steps(recording, dt))
     times = np.arange(lo, hi) * dt
     if enu is None:
         enu = recording.enu()
@@ -151,19 +156,20 @@ def block_summary(cfg: TrafficConfig, index_a, index_b, pos_a, vel_a, valid_a, p
     return carry, per_step
 
 
-def detect(source: Recording | TrafficStates, cfg: TrafficConfig,
-           progress=lambda done, total: None) -> tuple[list[dict], np.ndarray]:
+def detect(source: Recording | TrafficStates, cfg: TrafficConfig, progress=lambda done, total: None,
+           enu: np.ndarray | None = None) -> tuple[list[dict], np.ndarray]:
     """(one row per pair of aircraft that lost separation, was in predicted conflict or
     lost well clear, in the order of the aircraft; LoS pairs per step (T,)). A recording
     goes by blocks of time and of flights (module docstring), states on one grid (their
-    columns the aircraft) by blocks of flights; `progress(done, total)` in blocks of time."""
+    columns the aircraft) by blocks of flights; `progress(done, total)` in blocks of time;
+    `enu`: the recording's `enu()`, when the caller has it."""
     if isinstance(source, TrafficStates):
         n_steps = span = len(source.times)
         names, blocks = source.icao24, [(0, lambda: source)]
     else:
-        n_steps = int(np.floor(source.time.max() / cfg.dt + 1e-9)) + 1
+        n_steps = grid_steps(source, cfg.dt)
         span = max(1, int(round(cfg.time_block / cfg.dt)))
-        enu = source.enu()
+        enu = source.enu() if enu is None else enu
         names = source.names
         blocks = [(lo, lambda lo=lo: states(source, cfg.dt, (lo, min(lo + span, n_steps)), enu))
                   for lo in range(0, n_steps, span)]
