@@ -68,13 +68,13 @@ def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
     from uavjax.bench import relax as relax_bench
 
     with jax.enable_x64(False):  # the benchmark's own setting: float32
-        relax_bench.main(["--instances", "1", "--vehicles", "2", "--batch", "2", "--iterations", "30", "--rounds", "2"])
+        relax_bench.main(["--instances", "1", "--vehicles", "2", "--batch", "2", "--iterations", "15"])
     line = last_line(capsys)
     assert line.startswith("ratio=")
     fields = dict(kv.split("=") for kv in line.split())
     assert {"feasible_frac", "median_gap", "plans_per_s", "scip_per_s", "instances", "candidates", "lp_iterations",
             "lp_agree"} <= set(fields)
-    assert fields["lp_iterations"] == "30" and fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
+    assert fields["lp_iterations"] == "15" and fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
 
 
 def test_encounters_bench_agrees_with_numpy_and_reports_a_ratio(capsys):

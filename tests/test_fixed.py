@@ -1,5 +1,6 @@
-"""The fixed-choice LP (`uavjax.plan.fixed`) and the planner built on it (`uavjax.plan.choice`)
-against SCIP: the same MILP with every discrete choice fixed, and the exact check."""
+"""The fixed-choice LP (`uavjax.plan.fixed`), its interior-point solve (`uavjax.plan.interior`)
+and the planner built on them (`uavjax.plan.choice`) against SCIP: the same MILP with every
+discrete choice fixed, and the exact check."""
 
 import dataclasses
 
@@ -9,11 +10,11 @@ import numpy as np
 import pytest
 
 import verify
-from uavjax.plan import choice, fixed, relax
+from uavjax.plan import choice, fixed, interior, relax
 from verify.instances import crossing
 from verify.milp import Formulation, build
 
-SOLVER = fixed.SolverConfig(iterations=1500)
+SOLVER = interior.InteriorConfig(iterations=30)
 SEEDS = (0, 1, 2, 3)
 PER_INSTANCE = 50
 
@@ -82,8 +83,7 @@ def reference():
         cfg = relax.config_for(problem)
         inst = jax.tree_util.tree_map(jnp.asarray, relax.from_problem(problem))
         best = verify.solve(verify.build(problem), verify.Limits(time_limit=60.0, gap=0.0)).plan
-        late = np.minimum(best.arrival_step + 1, cfg.horizon)  # the optimum itself has no room for the margin
-        choices = perturbed(cfg, inst, best.states, late, rng, PER_INSTANCE)
+        choices = perturbed(cfg, inst, best.states, best.arrival_step, rng, PER_INSTANCE)
         planned, exact = scip_fixed(problem, SOLVER.margin), scip_fixed(problem, 0.0)
         cases += [(problem, cfg, inst, c, planned(c), exact(c)) for c in choices]
     return cases
@@ -96,7 +96,7 @@ def test_fixed_choice_lp_matches_scip_with_every_choice_fixed(reference):
 
     @jax.jit
     def run(insts, choices):
-        forces = jax.vmap(lambda i, c: fixed.solve(cfg, SOLVER, i, c)[0])(insts, choices)
+        forces = jax.vmap(lambda i, c: interior.solve(cfg, SOLVER, i, c))(insts, choices)
         return forces, jax.vmap(lambda i, c, f: fixed.residual(cfg, i, c, f))(insts, choices, forces)
 
     forces, residual = run(insts, stacked)
@@ -111,18 +111,15 @@ def test_fixed_choice_lp_matches_scip_with_every_choice_fixed(reference):
         cost = float(np.sum(np.asarray(c.arrival))) + problem.fuel_weight * float(np.sum(np.abs(f)))
         if r <= 0:
             assert cost >= exact - 1e-6 * abs(exact)  # a plan that meets the choice costs at least its optimum
-        # measured: 1.0e-4 to 2.3e-4 of the cost above SCIP's (the elastic term and ADMM's
-        # accuracy at 1,500 steps; docs/models.md): this checks 3e-4
-        agree += r <= 0 and abs(cost - planned) <= 3e-4 * abs(planned)
+        agree += r <= 0 and abs(cost - planned) <= 1e-4 * abs(planned)
     infeasible = sum(exact is None for *_, exact in reference)
     assert infeasible >= 20 and feasible >= 80, (infeasible, feasible)  # both kinds are drawn
-    assert agree >= 0.95 * feasible, (agree, feasible)
+    assert agree >= 0.99 * feasible, (agree, feasible)
 
 
-def test_rows_are_the_dense_operator_and_every_row_is_unit():
+def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     cfg = relax.config_for(crossing(0, n_vehicles=3))
-    cfg = dataclasses.replace(cfg, dim=3, horizon=6)
-    op = fixed.operator(cfg, 3, SOLVER)
+    cfg = dataclasses.replace(cfg, dim=3, horizon=6, formation=True)
     x = np.random.default_rng(1).normal(size=(3, 6, 3))
     rows = fixed.rows(cfg, jnp.asarray(x))
     _, g = relax._response(cfg)
@@ -133,7 +130,13 @@ def test_rows_are_the_dense_operator_and_every_row_is_unit():
     np.testing.assert_allclose(rows["speed"], v[..., :2] @ normals.T, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["climb"], v[..., 2], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["separation"], x[[0, 0, 1]] - x[[1, 2, 2]], rtol=1e-9, atol=1e-9)
-    assert op.inverse.shape == (54, 54) and np.all(op.scale > 0)
+    np.testing.assert_allclose(rows["formation"][1:], x[1:] - x[:1], rtol=1e-9, atol=1e-9)
+    layout, dense = fixed.layout(cfg, 3), fixed._dense(cfg, 3)
+    assert np.allclose(np.linalg.norm(dense * layout.scale[:, None], axis=1)[np.any(dense, 1)], 1.0)
+    # the interior point's Newton matrix from the rows' structure: Aᵀ diag(w) A of the dense A
+    w = np.random.default_rng(2).random(dense.shape[0])
+    newton = interior.gram(cfg, 3, interior._blocks(layout, jnp.asarray(w)))
+    np.testing.assert_allclose(newton, dense.T @ (w[:, None] * dense), rtol=1e-10, atol=1e-8)
 
 
 def test_planner_plans_pass_the_exact_check_as_they_come_out():
@@ -151,8 +154,34 @@ def test_planner_plans_pass_the_exact_check_as_they_come_out():
     assert np.any(np.asarray(out.feasible))
 
 
+def small_shapes():
+    """A 3-D vehicle that must pass a box, and a 2-D pair held in formation."""
+    from test_verify import problem, vehicle
+
+    lift = dict(waypoints=np.zeros((0, 3)))
+    climb = problem([vehicle((0, 0, 10), (10, 0, 0), (60, 0, 10), **lift)], 8, boxes=[((25, -6, 0), (35, 6, 30))],
+                    dim=3, position_min=np.array([-100.0, -100.0, 0.0]), position_max=np.array([100.0, 100.0, 50.0]))
+    pair = problem([vehicle((0, 0), (10, 0), (40, 0)), vehicle((0, 12), (10, 0), (40, 12))], 5)
+    formed = dataclasses.replace(pair, formation=verify.Formation(np.array([[0.0, 0.0], [0.0, 12.5]]), "fixed", 0.2))
+    return {"3d_box": climb, "formation": formed}
+
+
+@pytest.mark.parametrize("name", ["3d_box", "formation"])
+def test_planner_plans_other_shapes_feasible_near_scips_optimum(name):
+    p = small_shapes()[name]
+    cfg = relax.config_for(p)
+    out = choice.plan_batch(cfg, choice.ChoiceConfig(), relax.stack([relax.from_problem(p)]), jax.random.key(0))
+    one = relax.take(out.plan, 0)
+    exact = verify.check(p, verify.Plan(np.asarray(one.states), np.asarray(one.controls)))
+    assert exact.feasible and bool(out.feasible[0])
+    optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=0.0)).objective
+    assert optimum - 1e-6 <= float(exact.cost) <= optimum + 1.0  # at most one step later in all
+
+
 def test_bad_settings_name_the_field():
-    with pytest.raises(ValueError, match="solver.iterations"):
-        fixed.SolverConfig(iterations=0)
-    with pytest.raises(ValueError, match="choice.arrival_offsets"):
-        choice.ChoiceConfig(arrival_offsets=())
+    with pytest.raises(ValueError, match="interior.iterations"):
+        interior.InteriorConfig(iterations=0)
+    with pytest.raises(ValueError, match="choice.starts"):
+        choice.ChoiceConfig(starts=0)
+    with pytest.raises(ValueError, match="choice.soft"):
+        choice.ChoiceConfig(pull=10.0, soft=50.0)

@@ -5,8 +5,8 @@ a time, and the quality of the planner's plans.
 Instances: `verify.instances.crossing(seed)` (3 UAVs, T = 20, 5 boxes, 1 intruder), seeds
 0..N-1. SCIP: `verify.solve` (decomposed by vehicle where that is exact) with gap 0, the
 wall time of build + solve per instance. Ours, `--planner`:
-- `choice` (default): discrete choices read off a short relaxation's descents + batched LP
-  solves of every candidate (`uavjax.plan.choice`); its plans are scored exactly as they
+- `choice` (default): discrete choices read off paths improved by rounds of batched
+  interior-point LP solves (`uavjax.plan.choice`); its plans are scored exactly as they
   come out;
 - `relax`: the smooth relaxation (`uavjax.plan.relax`), whose plans are scored after
   `verify.repair` (faces fixed, arrival free, in SCIP), and the repair's time (per plan,
@@ -15,7 +15,7 @@ Throughput: the N instances tiled to the batch (every copy planned anew), compil
 (compiling is not planning). Quality: each of the N plans checked exactly (`verify.check`);
 feasible_frac: the share that is feasible; median_gap: of those, the gap to the proven optimum.
 Last line: ratio=<ours plans/s ÷ SCIP plans/s> feasible_frac=… median_gap=… plans_per_s=…
-scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<ADMM steps per LP>
+scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<Newton steps per LP>
 lp_agree=<share of plans whose own feasibility flag the exact check confirms> planner=…
 
     python -m uavjax.bench.relax [--instances 48] [--batch 1024] [--planner choice|relax]
@@ -34,23 +34,22 @@ def main(argv=None):
     parser.add_argument("--vehicles", type=int, default=3)
     parser.add_argument("--batch", type=int, default=1024, help="batch size of the throughput run")
     parser.add_argument("--planner", choices=("choice", "relax"), default="choice")
-    parser.add_argument("--iterations", type=int, help="ADMM steps per LP (choice) or Adam steps (relax)")
-    parser.add_argument("--rounds", type=int, help="choice: solve rounds (default: its own)")
+    parser.add_argument("--iterations", type=int, help="Newton steps per LP (choice) or Adam steps (relax)")
     args = parser.parse_args(argv)
 
     import jax
     import numpy as np
 
     import verify
-    from uavjax.plan import choice, fixed, relax
+    from uavjax.plan import choice, interior, relax
     from verify.instances import crossing
 
     problems = [crossing(seed, n_vehicles=args.vehicles) for seed in range(args.instances)]
     cfg = relax.config_for(problems[0], **({"iterations": args.iterations}
                                            if args.planner == "relax" and args.iterations else {}))
-    plan_cfg = choice.ChoiceConfig(**({"rounds": args.rounds} if args.rounds else {}))
+    plan_cfg = choice.ChoiceConfig()
     if args.planner == "choice" and args.iterations:
-        plan_cfg = choice.ChoiceConfig(rounds=plan_cfg.rounds, solver=fixed.SolverConfig(iterations=args.iterations))
+        plan_cfg = choice.ChoiceConfig(solver=interior.InteriorConfig(iterations=args.iterations))
     instances = relax.stack([relax.from_problem(p) for p in problems])
     key = jax.random.key(0)
 

@@ -1,21 +1,26 @@
 """The batched planner as discrete choice + one exact convex solve (docs/models.md,
 "Discrete choice + one convex solve").
 
-ONE instance at a time (vmap at the edge). Candidate paths come from a SHORT relaxation
-(`relax.descents`: `homotopies` starts × `arrival_offsets`, `descent_iterations` steps,
-every descent kept, not only the best); each path gives a discrete choice: per box and
-step the face with the most room, per vehicle pair and step the separation face with the
-most room, per step the H-gon face of its velocity for the minimum speed (`choice_of`).
-Then every candidate of the instance is solved in the same batch (`fixed.solve`), in rounds:
-1. the path's faces with the goal held at T only, each `pull` weight pulling the plan to
-   its goal (Σ_t |p_t - g|₁): as early as those faces let it get there;
-2. the faces that plan keeps (they hold there, so the choice is feasible) and its arrival
-   step, and one step later (room for the margin), at least fuel: the MILP's own cost;
-3. (and each further round) read back again, one step earlier where the plan held;
-and a mixed candidate takes each vehicle's cheapest candidate that keeps its own
-constraints. Rounds after the first start warm. The cheapest candidate whose plan meets
+ONE instance at a time (vmap at the edge). The discrete choice (per box and step the face
+a vehicle stays outside of, per vehicle pair and step the separation face, the arrival
+step, the minimum-speed face) is read off a path (`choice_of`: the face with the most
+room), and the LP of that choice (`fixed`) is solved exactly by an interior point
+(`interior`). The path starts as `relax.initial`'s (the straight line, past the crossed
+boxes on the nearer and the farther side, random via points) and is improved by
+sequential convex programming:
+1. `approach_rounds` rounds: the faces read off the path, the goal window held at T only,
+   the faces (and window) SOFT, a cost `soft` × the distance outside them, and the pull
+   `pull` × Σ_t |p_t - g|₁ drawing the plan to its goal as early as it can. The plan meets
+   the faces read off it (they have the most room), so each round's plan is feasible for
+   the next round's faces: the rounds slide the path out of the boxes and forward in time.
+2. `earlier_rounds` rounds the same, the goal window soft from one step before the
+   arrival of the last round where that plan held (an exact penalty: where an earlier
+   arrival is possible, the plan makes it, else it stays as early as it can get).
+Per vehicle, the plan that meets its own constraints exactly and arrives first wins; the
+vehicles' plans are put together, their choice read off again and solved as one LP with
+every constraint hard, at those arrivals and one step later. The cheaper plan that meets
 every constraint exactly (no margin) wins; an instance with none flies its least-violating
-candidate, reported as infeasible.
+plan, reported as infeasible.
 """
 
 from __future__ import annotations
@@ -28,56 +33,51 @@ import jax
 import jax.numpy as jnp
 
 from ..sim.dynamics import hgon_normals
-from . import fixed
-from .relax import Instance, Relaxed, RelaxConfig, _faces, _force, _pairs, descents, initial, plan_of, violations
+from . import fixed, interior
+from .relax import Instance, Relaxed, RelaxConfig, _faces, _force, _pairs, initial, plan_of, violations
 
 
 @dataclass(frozen=True)
 class ChoiceConfig:
     """Static settings of the planner.
 
-    homotopies: the short relaxation's starts (`relax.initial`: the straight line, past
-    the crossed boxes on either side, random via points); arrival_offsets: its candidate
-    arrival steps after each vehicle's earliest; descent_iterations: its Adam steps;
-    pull 1/m: the first round's weights on Σ|p_t - g|₁ (each a candidate of its own);
-    rounds (>= 2): solve rounds (see the module docstring); solver: the LP solve of the
-    first round (`fixed.SolverConfig`); warm_iterations: ADMM steps of the later rounds,
-    which start from the previous round's iterate.
+    starts: paths to start from per vehicle (`relax.initial`'s restarts); approach_rounds,
+    earlier_rounds: the soft rounds (see the module docstring); pull 1/m: the weight of
+    Σ_t |p_t - g|₁ against the fuel (1/N); soft 1/m: the weight of the distance outside a
+    soft face or goal window; solver: the interior point of every LP.
     """
 
-    homotopies: int = 3
-    arrival_offsets: tuple[int, ...] = (0, 2)
-    descent_iterations: int = 100
-    pull: tuple[float, ...] = (1.0, 10.0)
-    rounds: int = 3
-    solver: fixed.SolverConfig = field(default_factory=fixed.SolverConfig)
-    warm_iterations: int = 200
+    starts: int = 3
+    approach_rounds: int = 2
+    earlier_rounds: int = 3
+    pull: float = 1.0
+    soft: float = 100.0
+    solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=20))
 
     def __post_init__(self):
         def bad(name, reason):
             raise ValueError(f"choice.{name}: {reason}, got {getattr(self, name)}")
 
-        if self.homotopies < 1:
-            bad("homotopies", "must be >= 1")
-        if not self.arrival_offsets or min(self.arrival_offsets) < 0:
-            bad("arrival_offsets", "must be a nonempty list of steps >= 0")
-        if self.descent_iterations < 1:
-            bad("descent_iterations", "must be >= 1")
-        if not self.pull or not all(p > 0 for p in self.pull):
-            bad("pull", "must be a nonempty list of weights > 0 (1/m)")
-        if self.rounds < 2:
-            bad("rounds", "must be >= 2")
-        if self.warm_iterations < 1:
-            bad("warm_iterations", "must be >= 1")
+        if self.starts < 1:
+            bad("starts", "must be >= 1")
+        if self.approach_rounds < 1:
+            bad("approach_rounds", "must be >= 1")
+        if self.earlier_rounds < 0:
+            bad("earlier_rounds", "must be >= 0")
+        if not self.pull > 0:
+            bad("pull", "must be > 0 (1/m)")
+        if not self.soft > self.pull * 10:
+            bad("soft", "must exceed 10 x pull (1/m), or the pull outweighs the faces")
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Chosen:
-    """The planner's answer for ONE instance: plan, the best candidate's plan (its cost and
-    exact violation; `Relaxed`); feasible: () bool, whether it meets every constraint
-    exactly (violation 0); choice: the discrete choice it was solved for; candidates: ()
-    int, how many were solved; feasible_candidates: () int, how many of them held."""
+    """The planner's answer for ONE instance: plan, its plan (its cost and exact violation;
+    `Relaxed`); feasible: () bool, whether it meets every constraint exactly (violation 0);
+    choice: the discrete choice it was solved for; candidates: () int, how many LPs were
+    solved for it; feasible_candidates: () int, how many of them held (a vehicle's own
+    constraints in the per-vehicle rounds, every constraint in the joint solves)."""
 
     plan: Relaxed
     feasible: jax.Array
@@ -102,54 +102,52 @@ def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities
                         jnp.asarray(arrival, jnp.int32), speed_face.astype(jnp.int32))
 
 
-def _solved(cfg: RelaxConfig, solver: fixed.SolverConfig, inst: Instance, choice: fixed.Choice, warm=None, pull=0.0):
-    forces, warm = fixed.solve(cfg, solver, inst, choice, warm, pull)
-    return plan_of(cfg, inst, forces), warm
+def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: jax.Array):
+    """The soft rounds from paths of states (N, C, T+1, 2d), every round's plans: states
+    (M, C, T+1, 2d), controls (M, C, T, d), each vehicle's excess over its own constraints
+    (M, C; <= 0: it holds exactly) and its arrival step (M, C)."""
+    d, T = cfg.dim, cfg.horizon
+    read = jax.vmap(lambda s, a: choice_of(cfg, inst, s[..., :d], s[..., d:], a))
+    solve = jax.vmap(lambda c: plan_of(cfg, inst, interior.solve(cfg, choice_cfg.solver, inst, c, choice_cfg.pull,
+                                                                 choice_cfg.soft)))
+
+    def round_(carry, k):
+        states, target = carry
+        plans = solve(read(states, target))
+        own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(plans)
+        arrival = jnp.where(plans.arrival_step < 0, T, plans.arrival_step)
+        # after the approach, each round aims one step earlier where the last one held
+        earlier = jnp.where(own <= 0, jnp.maximum(arrival - 1, 1), jnp.minimum(target, arrival))
+        target = jnp.where(k >= choice_cfg.approach_rounds - 1, earlier, target).astype(jnp.int32)
+        return (plans.states, target), (plans.states, plans.controls, own, arrival)
+
+    rounds = choice_cfg.approach_rounds + choice_cfg.earlier_rounds
+    target = jnp.full(states.shape[:2], T, jnp.int32)
+    out = jax.lax.scan(round_, (states, target), jnp.arange(rounds))[1]
+    return jax.tree_util.tree_map(lambda a: a.reshape(-1, *a.shape[2:]), out)
 
 
 def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Chosen:
     """The planner's best plan for ONE instance (see the module docstring)."""
     d, T = cfg.dim, cfg.horizon
-    short = dataclasses.replace(cfg, iterations=choice_cfg.descent_iterations, restarts=choice_cfg.homotopies,
-                                arrival_offsets=choice_cfg.arrival_offsets)
-    paths = jax.vmap(lambda w: plan_of(cfg, inst, _force(cfg, w)))(descents(short, inst, initial(short, inst, key)))
-    read = jax.vmap(lambda r, a: choice_of(cfg, inst, r.states[..., :d], r.states[..., d:], a))
-    solve = jax.vmap(lambda c, w, pull: _solved(cfg, choice_cfg.solver, inst, c, w, pull))
-    warm_solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.warm_iterations)
-    resolve = jax.vmap(lambda c, w, pull: _solved(cfg, warm_solver, inst, c, w, pull))
-    join = lambda *trees: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
-
-    # 1: the paths' faces, the goal held at T only, pulled to the goal: as early as they let
-    pulls = jnp.asarray(choice_cfg.pull)
-    paths = jax.tree_util.tree_map(lambda a: jnp.repeat(a, pulls.shape[0], axis=0), paths)
-    latest = jnp.full(paths.arrival_step.shape, T, jnp.int32)
-    pulled, warms = solve(read(paths, latest), None, jnp.tile(pulls, latest.shape[0] // pulls.shape[0]))
-    # 2: the faces that plan keeps, its arrival (and one step later, for the margin), least fuel
-    arrived = jnp.where(pulled.arrival_step < 0, T, pulled.arrival_step)
-    choices = join(read(pulled, arrived), read(pulled, jnp.minimum(arrived + 1, T)))
-    plans, warms = resolve(choices, join(warms, warms), jnp.zeros(choices.arrival.shape[0]))
-    every_plan, every_choice = plans, choices
-    for _ in range(choice_cfg.rounds - 2):
-        # read back again, one step earlier for every vehicle where the plan held
-        earlier = jnp.where((plans.violation <= 0)[:, None], jnp.maximum(choices.arrival - 1, 1), choices.arrival)
-        choices = read(plans, earlier)
-        plans, warms = resolve(choices, warms, jnp.zeros(earlier.shape[0]))
-        every_plan, every_choice = join(every_plan, plans), join(every_choice, choices)
-    # the mix: each vehicle's own cheapest candidate that keeps its own constraints
-    own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(every_plan)  # (N, C)
-    late = jnp.where(every_plan.arrival_step < 0, T + 1, every_plan.arrival_step)
-    pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e6 + own) + late, axis=0)  # (C,)
-    vehicles = jnp.arange(pick.shape[0])
-    states = every_plan.states[pick, vehicles]
-    mixed = choice_of(cfg, inst, states[..., :d], states[..., d:], every_choice.arrival[pick, vehicles])
-    mixed_plan, _ = _solved(cfg, choice_cfg.solver, inst, mixed)
-    add = lambda tree, one: jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]), tree, one)
-    plans, choices = add(every_plan, mixed_plan), add(every_choice, mixed)
-    held = plans.violation <= 0.0
-    best = jnp.argmin(jnp.where(held, plans.cost, 1e9 + plans.violation))
+    C = inst.start.shape[0]
+    short = dataclasses.replace(cfg, restarts=choice_cfg.starts)
+    paths = jax.vmap(lambda w: plan_of(cfg, inst, _force(cfg, w)).states)(initial(short, inst, key))  # (N, C, T+1, 2d)
+    states, controls, own, arrival = _rounds(cfg, choice_cfg, inst, paths)
+    # per vehicle: held first, then the earliest arrival, then the least fuel (the MILP's cost)
+    fuel = jnp.sum(jnp.abs(controls), (-2, -1))
+    pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e4 + own) + arrival + inst.fuel_weight * fuel, 0)  # (C,)
+    vehicles = jnp.arange(C)
+    states, arrival = states[pick, vehicles], arrival[pick, vehicles]
+    # all together, every constraint hard: at those arrivals, and one step later (room for the margin)
+    choices = jax.vmap(lambda late: choice_of(cfg, inst, states[..., :d], states[..., d:],
+                                              jnp.minimum(arrival + late, T)))(jnp.arange(2))
+    joint = jax.vmap(lambda c: plan_of(cfg, inst, interior.solve(cfg, choice_cfg.solver, inst, c)))(choices)
+    ok = joint.violation <= 0.0
+    best = jnp.argmin(jnp.where(ok, joint.cost, 1e9 + joint.violation))
     take = lambda tree: jax.tree_util.tree_map(lambda a: a[best], tree)
-    return Chosen(take(plans), held[best], take(choices), jnp.asarray(held.shape[0], jnp.int32),
-                  jnp.sum(held).astype(jnp.int32))
+    return Chosen(take(joint), ok[best], take(choices), jnp.asarray(own.size + ok.size, jnp.int32),
+                  (jnp.sum(own <= 0) + jnp.sum(ok)).astype(jnp.int32))
 
 
 @partial(jax.jit, static_argnames=("cfg", "choice_cfg"))

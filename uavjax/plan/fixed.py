@@ -1,6 +1,6 @@
-"""The plan's MILP with every discrete choice fixed: one linear program, solved for a whole
-batch by ADMM with ONE precomputed operator (docs/models.md, "Discrete choice + one convex
-solve").
+"""The plan's MILP with every discrete choice fixed: one linear program whose matrix is the
+same for every instance of a shape and every choice (docs/models.md, "Discrete choice + one
+convex solve"); `interior` solves it.
 
 Once the faces of every box at every step, the separation face of every vehicle pair at
 every step, the arrival step and the minimum-speed face are fixed, every constraint of the
@@ -10,16 +10,14 @@ on, 3.38), the velocity along one H-gon normal (speed limit 3.30; the minimum sp
 chosen face), a force along one normal (3.33), the difference of two vehicles' coordinates
 (separation, the formation). A row for every constraint that CAN apply, with bounds ±∞
 where it does not, makes the matrix the same for every instance of a shape and for every
-choice; only the bounds (and the initial states, in them) change. So one factorisation
-serves the whole batch: an ADMM iteration (the OSQP splitting, x-step with the inverse of
-γBᵀB + σI + ρAᵀA, z-step a clip, the fuel ε|f| (3.1) a soft threshold on the force rows)
-is a batched matrix product plus a clip. The variables are the positions' forced parts,
-not the forces (`_time_maps`).
+choice; only the bounds (and the initial states, in them) change, so the rows are one
+structured linear map (`rows`: time maps ⊗ directions) for the whole batch. The variables
+are the positions' forced parts, not the forces (`_time_maps`).
 
 Constraints are planned `margin` inside (δ m on positions, δ/dt on speeds, δ m/dt² on
 forces, as `verify.Formulation(tighten=δ)`), and a candidate is feasible when its plan
-passes the exact constraints WITHOUT the margin (`relax.violation`): the residual test,
-so an infeasible choice is never returned as a plan.
+passes the exact constraints WITHOUT the margin (`relax.violation`, `residual`): an
+infeasible choice is never returned as a plan.
 """
 
 from __future__ import annotations
@@ -35,34 +33,6 @@ from verify.kinematics import hgon
 
 from ..sim.dynamics import hgon_normals
 from .relax import Instance, RelaxConfig, _pairs, _response
-
-
-@dataclass(frozen=True)
-class SolverConfig:
-    """Static settings of the batched LP solve.
-
-    iterations: ADMM steps per solve; rho: the penalty on every (row-normalised) constraint;
-    elastic 1/N: γ, the cost is Σ|f| + γ/2 |f|² (strong convexity: ADMM on the pure LP
-    needs ~10x the steps to the same residual; docs/models.md);
-    sigma: the proximal term that keeps the x-step's matrix invertible; relaxation: OSQP's α;
-    margin m: δ, how far inside each constraint a plan is planned (δ on positions, δ/dt on
-    speeds, δ·mass/dt² on forces), so that an ADMM residual below it leaves the plan exactly
-    feasible.
-    """
-
-    iterations: int = 400
-    rho: float = 3.0
-    sigma: float = 1e-6
-    relaxation: float = 1.6
-    margin: float = 0.5
-    elastic: float = 0.03
-
-    def __post_init__(self):
-        for name, ok, why in (("iterations", self.iterations >= 1, ">= 1"), ("rho", self.rho > 0, "> 0"),
-                              ("sigma", self.sigma > 0, "> 0"), ("relaxation", 0 < self.relaxation < 2, "in (0, 2)"),
-                              ("margin", self.margin >= 0, ">= 0"), ("elastic", self.elastic >= 0, ">= 0")):
-            if not ok:
-                raise ValueError(f"solver.{name}: must be {why}, got {getattr(self, name)}")
 
 
 @jax.tree_util.register_dataclass
@@ -84,26 +54,14 @@ class Choice:
     speed_face: jax.Array
 
 
-@jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class Warm:
-    """ADMM's iterate: x (n,) the forced positions Gp f flattened (C, T, d) m (the LP's
-    variables, `rows`); z, y (m,) the constraint rows (scaled) and their duals. A solve from a previous one's Warm continues it."""
-
-    x: jax.Array
-    z: jax.Array
-    y: jax.Array
-
-
-@dataclass(frozen=True)
-class Operator:
+class Layout:
     """The constant part of the LP of a shape, as numpy: the row scale (m,) that gives every
-    row of A unit norm, the x-step inverse K (n, n) = (γ BᵀB + σI + ρ AᵀA)⁻¹ of the scaled A,
-    the forces of the variables B (T, T) (f = B x along time, per vehicle and axis), the
-    forced velocity of them (T, T), and where each block of rows starts: name -> (start, shape)."""
+    row of A unit norm, the forces of the variables B (T, T) (f = B x along time, per
+    vehicle and axis), the forced velocity of them (T, T), and where each block of rows
+    starts: name -> (start, shape)."""
 
     scale: np.ndarray
-    inverse: np.ndarray
     force: np.ndarray
     velocity: np.ndarray
     blocks: dict
@@ -113,8 +71,8 @@ def _time_maps(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
     """(B, V) (T, T): the forces and the forced velocities at steps 1..T of the variables x,
     the forced positions at steps 1..T (x = Gp f, Gp the ZOH response of thesis 3.23).
     Positions, not forces, are the variables: a position row is then a unit row and a force
-    a second difference of x, where in f a position is a double sum, and ADMM on the forces
-    converges far slower (measured: docs/models.md)."""
+    a second difference of x, where in f a position is a double sum (a first-order solver
+    on the forces converged far slower: docs/models.md)."""
     _, g = _response(cfg)
     force = np.linalg.inv(g[1:, :, 0])
     return force, g[1:, :, 1] @ force
@@ -147,25 +105,25 @@ def _order(cfg: RelaxConfig) -> tuple[str, ...]:
         "separation",) + (("formation",) if cfg.formation else ())
 
 
-@lru_cache(maxsize=32)
-def operator(cfg: RelaxConfig, C: int, solver: SolverConfig) -> Operator:
-    """The LP's constant operator for C vehicles of `cfg`'s shape (numpy, built once)."""
+def _dense(cfg: RelaxConfig, C: int) -> np.ndarray:
     n = C * cfg.horizon * cfg.dim
     with jax.ensure_compile_time_eval():
-        dense = np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim))))(
+        return np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim))))(
             jnp.zeros(n, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)), np.float64)
+
+
+@lru_cache(maxsize=32)
+def layout(cfg: RelaxConfig, C: int) -> Layout:
+    """The LP's rows for C vehicles of `cfg`'s shape: scale, time maps, blocks (numpy, built once)."""
+    with jax.ensure_compile_time_eval():
         shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim))).items()}
-    norm = np.linalg.norm(dense, axis=1)
+    norm = np.linalg.norm(_dense(cfg, C), axis=1)
     scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
-    a = dense * scale[:, None]
-    force, velocity = _time_maps(cfg)
-    basis = np.kron(np.eye(C), np.kron(force, np.eye(cfg.dim)))
-    kkt = solver.elastic * basis.T @ basis + solver.sigma * np.eye(n) + solver.rho * a.T @ a
     blocks, start = {}, 0
     for name in _order(cfg):
         blocks[name] = (start, shapes[name])
         start += int(np.prod(shapes[name]))
-    return Operator(scale, np.linalg.inv(kkt), force, velocity, blocks)
+    return Layout(scale, *_time_maps(cfg), blocks)
 
 
 def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
@@ -177,9 +135,11 @@ def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
     return phi[None, 1:, 0, 0, None] * p0 + phi[None, 1:, 0, 1, None] * v0, phi[None, 1:, 1, 1, None] * v0
 
 
-def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
+def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft: bool = False):
     """The rows' bounds for ONE instance and choice, before scaling: lo, hi (m,) on the
-    rows, the free response of the initial states already moved to the bounds' side."""
+    rows, the free response of the initial states already moved to the bounds' side.
+    soft: the box faces and the goal window apart, as a third item (lo, hi) (C·T·d,) on the
+    position rows, and lo, hi without them (the airspace only)."""
     lim, d, T, dt = cfg.vehicle, cfg.dim, cfg.horizon, cfg.dt
     C = inst.start.shape[0]
     dv, df = margin / dt, margin * lim.mass / dt**2
@@ -189,8 +149,9 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
     on = inst.active[:, None, None]
 
     # positions: airspace ∩ every box's chosen face ∩ the goal window from the arrival on
-    lo = jnp.broadcast_to(inst.position_min + margin, (C, T, d))
-    hi = jnp.broadcast_to(inst.position_max - margin, (C, T, d))
+    airspace = (jnp.broadcast_to(inst.position_min + margin, (C, T, d)),
+                jnp.broadcast_to(inst.position_max - margin, (C, T, d)))
+    lo, hi = jnp.full((C, T, d), -inf), jnp.full((C, T, d), inf)
     box_lo = jnp.concatenate([jnp.broadcast_to(inst.box_lo[:, None], (inst.box_lo.shape[0], T + 1, d)),
                               inst.moving_lo])[:, 1:]  # (B+I, T, d)
     box_hi = jnp.concatenate([jnp.broadcast_to(inst.box_hi[:, None], (inst.box_hi.shape[0], T + 1, d)),
@@ -209,7 +170,11 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
     tol = lim.goal_tolerance - margin
     lo = jnp.where(holding, jnp.maximum(lo, inst.goal[:, None] - tol), lo)
     hi = jnp.where(holding, jnp.minimum(hi, inst.goal[:, None] + tol), hi)
-    limits = {"position": (jnp.where(on, lo - free_p, -inf), jnp.where(on, hi - free_p, inf))}
+    placed = lambda lo, hi: (jnp.where(on, lo - free_p, -inf), jnp.where(on, hi - free_p, inf))
+    if soft:
+        faces, limits = placed(lo, hi), {"position": placed(*airspace)}
+    else:
+        limits = {"position": placed(jnp.maximum(lo, airspace[0]), jnp.minimum(hi, airspace[1]))}
 
     # speeds along the H-gon normals; the minimum speed on the chosen face before arrival
     normals = hgon_normals(lim.n_faces)
@@ -240,54 +205,8 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float):
         ftol = inst.formation_tolerance - margin
         rel = inst.formation[:, None] - (free_p - free_p[:1])
         limits["formation"] = (jnp.where(held, rel - ftol, -inf), jnp.where(held, rel + ftol, inf))
-    return tuple(_flat(cfg, {k: b[n] for k, b in limits.items()}) for n in (0, 1))
-
-
-def solve(cfg: RelaxConfig, solver: SolverConfig, inst: Instance, choice: Choice, warm: Warm | None = None,
-          pull=0.0) -> tuple[jax.Array, Warm]:
-    """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel Σ|f| (plus
-    `solver.elastic`/2 |f|²) that keep every constraint the choice fixes `solver.margin`
-    inside, as ADMM's iterate after `solver.iterations` steps (approximate: `residual`
-    decides whether the choice holds), and the iterate to continue from. pull () 1/m:
-    adds pull·Σ_t |p_t - goal|₁ to the cost, so that the plan gets as close to its goal
-    as early as the choice lets it (a surrogate of the arrival step, which an LP cannot
-    move; 0: the MILP's own cost)."""
-    C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
-    op = operator(cfg, C, solver)
-    dtype = inst.start.dtype
-    scale, k = jnp.asarray(op.scale, dtype), jnp.asarray(op.inverse, dtype)
-    lo, hi = (b * scale for b in bounds(cfg, inst, choice, solver.margin))
-    forward = lambda x: scale * _flat(cfg, rows(cfg, x.reshape(C, T, d)))
-    x0 = jnp.zeros(C * T * d, dtype)
-    backward = jax.linear_transpose(forward, x0)
-    start, shape = op.blocks["control"]
-    n_control = int(np.prod(shape))
-    # the cost Σ|f| on the force rows z = scale·f, as the soft threshold of the z-step;
-    # weight 1, not ε: with the arrival fixed that rescales the objective, not its argmin
-    weight = jnp.zeros_like(scale).at[start : start + n_control].set(
-        jnp.repeat(inst.active, n_control // C) / scale[start : start + n_control])
-    # the pull on the position rows: weight pull / scale about the goal's row value
-    free = _free(cfg, inst)[0]
-    n_position = C * T * d
-    centre = jnp.zeros_like(scale).at[:n_position].set(
-        (jnp.broadcast_to(inst.goal[:, None], (C, T, d)) - free).reshape(-1) * scale[:n_position])
-    weight = weight.at[:n_position].set(pull * jnp.repeat(inst.active, n_position // C) / scale[:n_position])
-    rho, sigma, alpha = solver.rho, solver.sigma, solver.relaxation
-
-    def step(state, _):
-        x, z, y = state
-        x_new = k @ (sigma * x + backward(rho * z - y)[0])
-        z_relaxed = alpha * forward(x_new) + (1 - alpha) * z
-        v = z_relaxed + y / rho
-        u = v - centre  # the prox of weight·|z - centre|, then the bounds
-        z_new = jnp.clip(centre + jnp.sign(u) * jnp.maximum(jnp.abs(u) - weight / rho, 0.0), lo, hi)
-        return (alpha * x_new + (1 - alpha) * x, z_new, y + rho * (z_relaxed - z_new)), None
-
-    if warm is None:
-        warm = Warm(x0, jnp.clip(jnp.zeros_like(lo), lo, hi), jnp.zeros_like(lo))
-    x, z, y = jax.lax.scan(step, (warm.x, warm.z, warm.y), None, length=solver.iterations)[0]
-    forces = jnp.einsum("ts,csk->ctk", jnp.asarray(op.force, dtype), x.reshape(C, T, d))
-    return forces, Warm(x, z, y)
+    out = tuple(_flat(cfg, {k: b[n] for k, b in limits.items()}) for n in (0, 1))
+    return out + (tuple(f.reshape(-1) for f in faces),) if soft else out
 
 
 def residual(cfg: RelaxConfig, inst: Instance, choice: Choice, forces: jax.Array) -> jax.Array:
