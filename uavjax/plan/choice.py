@@ -76,8 +76,8 @@ class Chosen:
     """The planner's answer for ONE instance: plan, its plan (its cost and exact violation;
     `Relaxed`); feasible: () bool, whether it meets every constraint exactly (violation 0);
     choice: the discrete choice it was solved for; candidates: () int, how many LPs were
-    solved for it; feasible_candidates: () int, how many of them held (a vehicle's own
-    constraints in the per-vehicle rounds, every constraint in the joint solves)."""
+    solved for it; feasible_candidates: () int, how many of their plans held (every
+    vehicle's own constraints in the soft rounds, every constraint in the last solves)."""
 
     plan: Relaxed
     feasible: jax.Array
@@ -146,8 +146,9 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     ok = joint.violation <= 0.0
     best = jnp.argmin(jnp.where(ok, joint.cost, 1e9 + joint.violation))
     take = lambda tree: jax.tree_util.tree_map(lambda a: a[best], tree)
-    return Chosen(take(joint), ok[best], take(choices), jnp.asarray(own.size + ok.size, jnp.int32),
-                  (jnp.sum(own <= 0) + jnp.sum(ok)).astype(jnp.int32))
+    held = jnp.sum(jnp.all(own <= 0, -1)) + jnp.sum(ok)
+    return Chosen(take(joint), ok[best], take(choices), jnp.asarray(own.shape[0] + ok.size, jnp.int32),
+                  held.astype(jnp.int32))
 
 
 @partial(jax.jit, static_argnames=("cfg", "choice_cfg"))
