@@ -175,8 +175,10 @@ def test_a_recording_too_big_for_the_grid_is_one_clear_error(busy_corner, monkey
 def test_scenarios_are_the_ones_sampled_before_the_flights_were_ragged(busy_corner):
     """tests/data/replay_before.npz: 8 scenarios of each placement sampled from this
     recording (key 7) when every track lay on one dense grid over the whole recording, at
-    the tests' XLA optimisation level (0: another level rounds the sampled UAV routes
-    differently in the last bit)."""
+    the tests' XLA optimisation level. Counts, indices and masks must be equal; positions
+    and speeds to 1e-12 relative: another optimisation level, or another CPU's vector
+    instructions (measured: a machine without the one that made the file), rounds the
+    compiled sampler's arithmetic differently in the last bit or two."""
     before = np.load("tests/data/replay_before.npz")
     for placement, kw in (("in_place", {}), ("transplant", dict(band=(0, 12000)))):
         s = jax.device_get(sample(jax.random.key(7), replay(busy_corner[0], placement=placement, **kw), 8))
@@ -184,7 +186,10 @@ def test_scenarios_are_the_ones_sampled_before_the_flights_were_ragged(busy_corn
             got, want = getattr(s, f.name), before.get(f"{placement}/{f.name}")
             if got is None:
                 continue  # e.g. weight: the uncor family's only
-            np.testing.assert_array_equal(got, want, err_msg=f.name)
+            if np.issubdtype(np.asarray(want).dtype, np.floating):
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9, err_msg=f.name)
+            else:
+                np.testing.assert_array_equal(got, want, err_msg=f.name)
 
 
 def _as_formats(csv_path, out):

@@ -12,7 +12,7 @@ wall time of build + solve per instance. Ours, `--planner`:
   `verify.repair` (faces fixed, arrival free, in SCIP), and the repair's time (per plan,
   one at a time) is added to the batch's.
 Throughput: the N instances tiled to the batch (every copy planned anew), compiled first
-(compiling is not planning). Quality: each of the N plans checked exactly (`verify.check`);
+(compiling is not planning; the quality pass is the same compiled batch's first N). Quality: each of the N plans checked exactly (`verify.check`);
 feasible_frac: the share that is feasible; median_gap: of those, the gap to the proven optimum.
 Last line: ratio=<ours plans/s ÷ SCIP plans/s> feasible_frac=… median_gap=… plans_per_s=…
 scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<Newton steps per LP>
@@ -67,7 +67,13 @@ def main(argv=None):
         run = lambda batch, k: choice.plan_batch(cfg, plan_cfg, batch, k)
     else:
         run = lambda batch, k: relax.relax_batch(cfg, batch, k)
-    out = jax.block_until_ready(run(instances, key))
+    reps = -(-args.batch // args.instances)
+    big = jax.tree_util.tree_map(lambda a: np.concatenate([a] * reps)[: args.batch], instances)
+    compiled = jax.jit(run).lower(big, key).compile()  # once: the quality pass is the batch's first copy
+    if args.batch >= args.instances:
+        out = jax.tree_util.tree_map(lambda a: a[: args.instances], compiled(big, key))
+    else:
+        out = jax.block_until_ready(run(instances, key))
     feasible, agree, gaps, repair_s = 0, 0, [], 0.0
     for i, p in enumerate(problems):
         if args.planner == "choice":
@@ -86,9 +92,6 @@ def main(argv=None):
             gaps.append((float(exact.cost) - optima[i]) / optima[i])
         print(f"instance={i} feasible={ok} claimed={claimed} gap={f'{gaps[-1]:.4f}' if ok else '-'}", flush=True)
 
-    reps = -(-args.batch // args.instances)
-    big = jax.tree_util.tree_map(lambda a: np.concatenate([a] * reps)[: args.batch], instances)
-    compiled = jax.jit(run).lower(big, key).compile()
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(big, jax.random.key(1)))
     elapsed = time.perf_counter() - t0 + repair_s * args.batch / args.instances  # relax: every plan repaired

@@ -9,14 +9,15 @@ point converges in 20-30 Newton steps, so the margin is a centimetre and the pla
 arrive when SCIP does.
 
 The problem, in the scaled rows r = A x of `fixed` (every row of A unit norm):
-    min  Σ_i w_i |r_i - c_i| + γ/2 |f|²   s.t.  l ≤ r ≤ u,
-the fuel Σ|f| (thesis 3.1) on the force rows, and optionally the pull Σ|p - g| on the
-position rows, as |·| ≤ t epigraphs. Each Newton step is one Cholesky factorisation of
-the n × n matrix Aᵀ D A + Q, D diagonal over the rows (the epigraph variables eliminated
-into it), which `gram` forms from the rows' structure (time maps ⊗ directions) in
-O(C T³) rather than O(m n²). Mehrotra's predictor-corrector, one step length for primal
-and dual (the problem is a QP once γ > 0), the fraction 0.99 to the boundary; an
-infeasible choice never converges, and `fixed.residual` rejects it.
+    min  Σ_i w_i dist(r_i, [a_i, b_i]) + γ/2 |f|²   s.t.  l ≤ r ≤ u,
+the fuel Σ|f| (thesis 3.1) on the force rows, optionally a pull Σ|p - g| on rows of their
+own and the box faces and goal window made soft on the position rows, each distance an
+epigraph t. Each Newton step is one Cholesky factorisation of the n × n matrix
+Aᵀ D A + Q, D diagonal over the rows (the epigraph variables eliminated into it), which
+`gram` forms from the rows' structure (time maps ⊗ directions) in O(C T³) rather than
+O(m n²). Mehrotra's predictor-corrector, one step length for primal and dual, the
+fraction 0.99 to the boundary; an infeasible choice never converges, and
+`fixed.residual` rejects it.
 """
 
 from __future__ import annotations
@@ -96,11 +97,12 @@ def _blocks(layout: fixed.Layout, flat: jax.Array) -> dict:
 def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
           soft=None) -> jax.Array:
     """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel that keep
-    every constraint the choice fixes `solver.margin` inside (pull: as `fixed.solve`).
-    soft () 1/m, if given: the box faces and the goal window become a cost, soft × the
-    distance outside them (the exact penalty: the plan that violates the choice least,
-    which is always there), in place of the pull. After `solver.iterations` Newton steps;
-    `fixed.residual` decides whether the choice holds."""
+    every constraint the choice fixes `solver.margin` inside. pull () 1/m: adds
+    pull·Σ_t |p_t - g|₁, so that the plan gets as close to its goal as early as it can (a
+    surrogate of the arrival step, which an LP cannot move). soft () 1/m, if given: the box
+    faces and the goal window become a cost, soft × the distance outside them (an exact
+    penalty: the plan that violates the choice least, which always exists). After
+    `solver.iterations` Newton steps; `fixed.residual` decides whether the choice holds."""
     C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
     n = C * T * d
     layout = fixed.layout(cfg, C)
@@ -174,7 +176,7 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
             ratio = lambda v, dv: jnp.min(jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
             return jnp.minimum(1.0, jnp.minimum(ratio(s, ds), ratio(z, dz)))
 
-        mu = jnp.sum(jnp.where(on, s * z, 0.0)) / count
+        mu = jnp.maximum(jnp.sum(jnp.where(on, s * z, 0.0)) / count, jnp.finfo(dtype).tiny)
         _, _, ds, dz = direction(jnp.where(on, s * z, 0.0))  # predictor: the affine step
         a = longest(ds, dz)
         mu_affine = jnp.sum(jnp.where(on, (s + a * ds) * (z + a * dz), 0.0)) / count
