@@ -154,28 +154,22 @@ def test_planner_plans_pass_the_exact_check_as_they_come_out():
     assert np.any(np.asarray(out.feasible))
 
 
-def small_shapes():
-    """A 3-D vehicle that must pass a box, and a 2-D pair held in formation."""
+def test_planner_plans_a_3d_formation_past_a_box_as_scip_does():
+    """The other shape: 3-D, a pair held in formation, a box across the first one's route."""
     from test_verify import problem, vehicle
 
     lift = dict(waypoints=np.zeros((0, 3)))
-    climb = problem([vehicle((0, 0, 10), (10, 0, 0), (60, 0, 10), **lift)], 8, boxes=[((25, -6, 0), (35, 6, 30))],
-                    dim=3, position_min=np.array([-100.0, -100.0, 0.0]), position_max=np.array([100.0, 100.0, 50.0]))
-    pair = problem([vehicle((0, 0), (10, 0), (40, 0)), vehicle((0, 12), (10, 0), (40, 12))], 5)
-    formed = dataclasses.replace(pair, formation=verify.Formation(np.array([[0.0, 0.0], [0.0, 12.5]]), "fixed", 0.2))
-    return {"3d_box": climb, "formation": formed}
-
-
-@pytest.mark.parametrize("name", ["3d_box", "formation"])
-def test_planner_plans_other_shapes_feasible_near_scips_optimum(name):
-    p = small_shapes()[name]
-    cfg = relax.config_for(p)
-    out = choice.plan_batch(cfg, choice.ChoiceConfig(), relax.stack([relax.from_problem(p)]), jax.random.key(0))
+    pair = problem([vehicle((0, 0, 10), (10, 0, 0), (80, 0, 10), **lift),
+                    vehicle((0, 12, 10), (10, 0, 0), (80, 12, 10), **lift)], 9, boxes=[((35, -20, 0), (45, 2, 30))],
+                   dim=3, position_min=np.array([-100.0, -100.0, 0.0]), position_max=np.array([100.0, 100.0, 50.0]))
+    p = dataclasses.replace(pair, formation=verify.Formation(np.array([[0.0, 0.0, 0.0], [0.0, 12.5, 0.0]]), "fixed", 0.2))
+    out = choice.plan_batch(relax.config_for(p), choice.ChoiceConfig(), relax.stack([relax.from_problem(p)]),
+                            jax.random.key(0))
     one = relax.take(out.plan, 0)
     exact = verify.check(p, verify.Plan(np.asarray(one.states), np.asarray(one.controls)))
     assert exact.feasible and bool(out.feasible[0])
     optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=0.0)).objective
-    assert optimum - 1e-6 <= float(exact.cost) <= optimum + 1.0  # at most one step later in all
+    assert optimum - 1e-6 <= float(exact.cost) <= optimum * (1 + 1e-3)  # measured: 7e-6 above
 
 
 def test_bad_settings_name_the_field():
