@@ -12,8 +12,9 @@ wall time of build + solve per instance. Ours, `--planner`:
   `verify.repair` (faces fixed, arrival free, in SCIP), and the repair's time (per plan,
   one at a time) is added to the batch's.
 Throughput: the N instances tiled to the batch (every copy planned anew), compiled first
-(compiling is not planning; the quality pass is the same compiled batch's first N). Quality: each of the N plans checked exactly (`verify.check`);
-feasible_frac: the share that is feasible; median_gap: of those, the gap to the proven optimum.
+(compiling is not planning; the quality pass is the same compiled batch's first N).
+Quality: each of the N plans checked exactly (`verify.check`); feasible_frac: the share
+that is feasible; median_gap: of those, the gap to the proven optimum.
 Last line: ratio=<ours plans/s ÷ SCIP plans/s> feasible_frac=… median_gap=… plans_per_s=…
 scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<Newton steps per LP>
 lp_agree=<share of plans whose own feasibility flag the exact check confirms> planner=…

@@ -58,12 +58,10 @@ class Choice:
 class Layout:
     """The constant part of the LP of a shape, as numpy: the row scale (m,) that gives every
     row of A unit norm, the forces of the variables B (T, T) (f = B x along time, per
-    vehicle and axis), the forced velocity of them (T, T), and where each block of rows
-    starts: name -> (start, shape)."""
+    vehicle and axis), and where each block of rows starts: name -> (start, shape)."""
 
     scale: np.ndarray
     force: np.ndarray
-    velocity: np.ndarray
     blocks: dict
 
 
@@ -114,7 +112,7 @@ def _dense(cfg: RelaxConfig, C: int) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def layout(cfg: RelaxConfig, C: int) -> Layout:
-    """The LP's rows for C vehicles of `cfg`'s shape: scale, time maps, blocks (numpy, built once)."""
+    """The LP's rows for C vehicles of `cfg`'s shape: scale, force map, blocks (numpy, built once)."""
     with jax.ensure_compile_time_eval():
         shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim))).items()}
     norm = np.linalg.norm(_dense(cfg, C), axis=1)
@@ -123,7 +121,7 @@ def layout(cfg: RelaxConfig, C: int) -> Layout:
     for name in _order(cfg):
         blocks[name] = (start, shapes[name])
         start += int(np.prod(shapes[name]))
-    return Layout(scale, *_time_maps(cfg), blocks)
+    return Layout(scale, _time_maps(cfg)[0], blocks)
 
 
 def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
