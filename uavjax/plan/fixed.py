@@ -99,8 +99,11 @@ def _flat(cfg: RelaxConfig, blocks: dict) -> jax.Array:
 
 
 def _order(cfg: RelaxConfig) -> tuple[str, ...]:
-    return ("position", "speed", "force", "control") + (("climb",) if cfg.dim == 3 else ()) + (
-        "separation",) + (("formation",) if cfg.formation else ())
+    """The blocks in row order, grouped by which bounds they can have (`interior` takes each
+    group as one slice): an upper bound only (force), both (speed ... position; control in
+    3-D), none (control in 2-D: only the fuel's cost)."""
+    return ("force", "speed") + (("climb",) if cfg.dim == 3 else ()) + ("separation",) + (
+        ("formation",) if cfg.formation else ()) + ("position", "control")
 
 
 def _dense(cfg: RelaxConfig, C: int) -> np.ndarray:

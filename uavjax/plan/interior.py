@@ -94,6 +94,19 @@ def _blocks(layout: fixed.Layout, flat: jax.Array) -> dict:
             for name, (start, shape) in layout.blocks.items()}
 
 
+def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int, soft: bool) -> tuple[tuple[slice, float, float], ...]:
+    """The inequalities σ r + τ t <= h as groups of rows, each a slice of the rows r (in
+    `fixed._order`, then the goal rows) with its σ and τ: the upper bounds (σ 1), the lower
+    bounds (σ -1), and on the rows with a cost w·dist(r, [a, b]) its epigraph t:
+    r - t <= b, -r - t <= -a, -t <= 0. Rows that can have no such bound have no slot."""
+    start = lambda name: layout.blocks[name][0]
+    end = lambda name: start(name) + int(np.prod(layout.blocks[name][1]))
+    bounded = end("control") if cfg.dim == 3 else end("position")  # 2-D forces: no bound but the H-gon
+    weighted = slice(start("position") if soft else start("control"), m)
+    return ((slice(0, bounded), 1.0, 0.0), (slice(end("force"), bounded), -1.0, 0.0),
+            (weighted, 1.0, -1.0), (weighted, -1.0, -1.0), (weighted, 0.0, -1.0))
+
+
 def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
           soft=None) -> jax.Array:
     """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel that keep
@@ -121,7 +134,8 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
     # rows, the soft faces on the position rows
     start, shape = layout.blocks["control"]
     control = slice(start, start + int(np.prod(shape)))
-    goal_rows, position_rows = slice(m - n, m), slice(0, n)
+    first = layout.blocks["position"][0]
+    goal_rows, position_rows = slice(m - n, m), slice(first, first + n)
     per_vehicle = lambda w, rows: jnp.repeat(w * inst.active, n // C) / scale[rows]  # every block here is (C, T, d)
     weight = jnp.zeros(m, dtype).at[control].set(per_vehicle(1.0, control)).at[goal_rows].set(
         per_vehicle(pull, goal_rows))
@@ -134,66 +148,75 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
         far = far.at[position_rows].set(limits[2][1] * scale[position_rows])
     quadratic = jnp.zeros(m, dtype).at[control].set(solver.elastic / scale[control] ** 2)
 
-    # five inequalities per row, σ r + τ t ≤ h: r ≤ u, -r ≤ -l; and t ≥ dist(r, [a, b]):
-    # r - t ≤ b, -r - t ≤ -a, -t ≤ 0
-    sign = jnp.asarray([1.0, -1.0, 1.0, -1.0, 0.0], dtype)[:, None]
-    tau = jnp.asarray([0.0, 0.0, -1.0, -1.0, -1.0], dtype)[:, None]
+    groups = _groups(cfg, layout, m, soft is not None)
+    epigraph = groups[2][0]
+    weight, near, far = weight[epigraph], near[epigraph], far[epigraph]
     absolute = weight > 0
-    on = jnp.stack([jnp.isfinite(hi), jnp.isfinite(lo), absolute & jnp.isfinite(far), absolute & jnp.isfinite(near),
-                    absolute])
-    h = jnp.where(on, jnp.stack([hi, -lo, far, -near, jnp.zeros_like(hi)]), 0.0)
-    count = jnp.maximum(jnp.sum(on), 1)
+    h = [hi[groups[0][0]], -lo[groups[1][0]], far, -near, jnp.zeros_like(weight)]
+    on = [jnp.isfinite(h[0]), jnp.isfinite(h[1]), absolute & jnp.isfinite(far), absolute & jnp.isfinite(near),
+          absolute]
+    h = [jnp.where(o, v, 0.0) for o, v in zip(on, h)]
+    count = jnp.maximum(sum(jnp.sum(o) for o in on), 1)
+    spread = lambda values: sum(jnp.zeros(m, dtype).at[rows].add(v) for (rows, _, _), v in zip(groups, values))
+    mask = lambda values: [jnp.where(o, v, 0.0) for o, v in zip(on, values)]
+    total = lambda values: sum(jnp.sum(v) for v in mask(values))
+    # σ r + τ t of each group (τ t only on the epigraph's rows)
+    lhs = lambda r, t: [sign * r[rows] + (tau * t if tau else 0.0) for rows, sign, tau in groups]
 
     def residuals(x, t, s, z):
         r = forward(x)
-        primal = jnp.where(on, sign * r + tau * t + s - h, 0.0)
-        dual_x = solver.regularization * x + backward(quadratic * r + jnp.sum(sign * z, 0))
-        dual_t = jnp.where(absolute, weight + jnp.sum(tau * z, 0), 0.0)
-        return r, primal, dual_x, dual_t
+        primal = mask([a_ + s_ - h_ for a_, s_, h_ in zip(lhs(r, t), s, h)])
+        dual_x = solver.regularization * x + backward(quadratic * r + spread([sign * z_ for (_, sign, _), z_
+                                                                               in zip(groups, z)]))
+        dual_t = jnp.where(absolute, weight - z[2] - z[3] - z[4], 0.0)
+        return primal, dual_x, dual_t
 
     def newton(state, _):
         x, t, s, z = state
-        r, primal, dual_x, dual_t = residuals(x, t, s, z)
-        w = jnp.where(on, z / s, 0.0)
-        d_x, d_xt, d_t = jnp.sum(sign**2 * w, 0), w[3] - w[2], jnp.where(absolute, w[2] + w[3] + w[4], 1.0)
-        rows = d_x - jnp.where(absolute, d_xt**2 / d_t, 0.0) + quadratic
+        primal, dual_x, dual_t = residuals(x, t, s, z)
+        w = mask([z_ / s_ for s_, z_ in zip(s, z)])
+        d_xt, d_t = w[3] - w[2], jnp.where(absolute, w[2] + w[3] + w[4], 1.0)
+        rows = spread(w[:2] + [w[2] + w[3] - jnp.where(absolute, d_xt**2 / d_t, 0.0)]) + quadratic
         gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2)) + jnp.diag(
             rows[m - n :] + solver.regularization)
         factor = jax.scipy.linalg.cho_factor(gram_, lower=True)
 
         def direction(complementarity):
-            rho = jnp.where(on, w * primal - complementarity / s, 0.0)
-            b_x = -dual_x - backward(jnp.sum(sign * rho, 0))
-            b_t = jnp.where(absolute, -dual_t - jnp.sum(tau * rho, 0), 0.0)
-            dx = jax.scipy.linalg.cho_solve(factor, b_x - backward(jnp.where(absolute, d_xt * b_t / d_t, 0.0)))
+            rho = mask([w_ * p_ - c_ / s_ for w_, p_, c_, s_ in zip(w, primal, complementarity, s)])
+            b_t = jnp.where(absolute, -dual_t + rho[2] + rho[3] + rho[4], 0.0)
+            # the epigraphs eliminated: t's row folds d_xt b_t / d_t into the rows' side
+            folded = [rho[0], rho[1], rho[2] + jnp.where(absolute, d_xt * b_t / d_t, 0.0), rho[3], rho[4]]
+            dx = jax.scipy.linalg.cho_solve(factor, -dual_x - backward(spread(
+                [sign * v for (_, sign, _), v in zip(groups, folded)])))
             dr = forward(dx)
-            dt = jnp.where(absolute, (b_t - d_xt * dr) / d_t, 0.0)
-            dz = jnp.where(on, w * (sign * dr + tau * dt + primal) - complementarity / s, 0.0)
-            ds = jnp.where(on, -(complementarity + s * dz) / jnp.where(on, z, 1.0), 0.0)
+            dt = jnp.where(absolute, (b_t - d_xt * dr[epigraph]) / d_t, 0.0)
+            dz = mask([w_ * (a_ + p_) - c_ / s_ for a_, w_, p_, c_, s_ in zip(lhs(dr, dt), w, primal, complementarity, s)])
+            ds = mask([-(c_ + s_ * dz_) / jnp.where(o, z_, 1.0) for c_, s_, dz_, z_, o in zip(complementarity, s, dz, z, on)])
             return dx, dt, ds, dz
 
         def longest(ds, dz):  # the largest step <= 1 that keeps s and z >= 0
             ratio = lambda v, dv: jnp.min(jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
-            return jnp.minimum(1.0, jnp.minimum(ratio(s, ds), ratio(z, dz)))
+            return jnp.min(jnp.stack([1.0] + [jnp.minimum(ratio(s_, ds_), ratio(z_, dz_))
+                                              for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))
 
-        mu = jnp.maximum(jnp.sum(jnp.where(on, s * z, 0.0)) / count, jnp.finfo(dtype).tiny)
-        _, _, ds, dz = direction(jnp.where(on, s * z, 0.0))  # predictor: the affine step
+        mu = jnp.maximum(total([s_ * z_ for s_, z_ in zip(s, z)]) / count, jnp.finfo(dtype).tiny)
+        _, _, ds, dz = direction(mask([s_ * z_ for s_, z_ in zip(s, z)]))  # predictor: the affine step
         a = longest(ds, dz)
-        mu_affine = jnp.sum(jnp.where(on, (s + a * ds) * (z + a * dz), 0.0)) / count
+        mu_affine = total([(s_ + a * ds_) * (z_ + a * dz_) for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]) / count
         centring = (mu_affine / mu) ** 3
-        dx, dt, ds, dz = direction(jnp.where(on, s * z + ds * dz - centring * mu, 0.0))  # corrector
+        dx, dt, ds, dz = direction(mask([s_ * z_ + ds_ * dz_ - centring * mu
+                                         for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))  # corrector
         a = 0.99 * longest(ds, dz)
-        new = (x + a * dx, t + a * dt, jnp.where(on, s + a * ds, 1.0), jnp.where(on, z + a * dz, 0.0))
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in new]))
+        new = (x + a * dx, t + a * dt, [jnp.where(o, s_ + a * ds_, 1.0) for o, s_, ds_ in zip(on, s, ds)],
+               [jnp.where(o, z_ + a * dz_, 0.0) for o, z_, dz_ in zip(on, z, dz)])
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(new)]))
         # an infeasible choice drives the iterate off to infinity: keep the last finite one
         return jax.tree_util.tree_map(lambda a_, b_: jnp.where(finite, a_, b_), new, state), None
 
-    r0 = jnp.zeros(m, dtype)
-    t0 = jnp.where(absolute, jnp.maximum(jnp.where(on[2], r0 - far, 0.0), jnp.where(on[3], near - r0, 0.0)) + 1.0, 0.0)
-    s0 = jnp.where(on, jnp.maximum(h - sign * r0 - tau * t0, 1.0), 1.0)
+    t0 = jnp.where(absolute, jnp.maximum(jnp.where(on[2], -far, 0.0), jnp.where(on[3], near, 0.0)) + 1.0, 0.0)
+    s0 = [jnp.where(o, jnp.maximum(h_ - a_, 1.0), 1.0) for o, h_, a_ in zip(on, h, lhs(jnp.zeros(m, dtype), t0))]
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
-    share = weight / jnp.maximum(jnp.sum(on[2:], 0), 1)
-    z0 = jnp.where(on, jnp.concatenate([jnp.ones((2, m), dtype), jnp.broadcast_to(share, (3, m))]), 0.0)
-    state = (x0, t0, s0, z0)
-    x = jax.lax.scan(newton, state, None, length=solver.iterations)[0][0]
+    share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
+    z0 = mask([jnp.ones_like(h[0]), jnp.ones_like(h[1]), share, share, share])
+    x = jax.lax.scan(newton, (x0, t0, s0, z0), None, length=solver.iterations)[0][0]
     return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), x.reshape(C, T, d))
