@@ -54,6 +54,7 @@ class ChoiceConfig:
     soft: float = 100.0
     solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=20))
     round_iterations: int = 20
+    floor: float = 1.0
 
     def __post_init__(self):
         def bad(name, reason):
@@ -109,23 +110,27 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
     (M, C; <= 0: it holds exactly) and its arrival step (M, C)."""
     d, T = cfg.dim, cfg.horizon
     read = jax.vmap(lambda s, a: choice_of(cfg, inst, s[..., :d], s[..., d:], a))
-    round_solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
-    solve = jax.vmap(lambda c: plan_of(cfg, inst, interior.solve(cfg, round_solver, inst, c, choice_cfg.pull,
-                                                                 choice_cfg.soft)))
+    later = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
+    cold = jax.vmap(lambda c, _: interior.iterate(cfg, choice_cfg.solver, inst, c, choice_cfg.pull, choice_cfg.soft))
+    warm = jax.vmap(lambda c, w: interior.iterate(cfg, later, inst, c, choice_cfg.pull, choice_cfg.soft, w,
+                                                  choice_cfg.floor))
 
-    def round_(carry, k):
-        states, target = carry
-        plans = solve(read(states, target))
+    def round_(solve, carry, k):
+        states, target, it = carry
+        forces, it = solve(read(states, target), it)
+        plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(forces)
         own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(plans)
         arrival = jnp.where(plans.arrival_step < 0, T, plans.arrival_step)
         # after the approach, each round aims one step earlier where the last one held
         earlier = jnp.where(own <= 0, jnp.maximum(arrival - 1, 1), jnp.minimum(target, arrival))
         target = jnp.where(k >= choice_cfg.approach_rounds - 1, earlier, target).astype(jnp.int32)
-        return (plans.states, target), (plans.states, plans.controls, own, arrival)
+        return (plans.states, target, it), (plans.states, plans.controls, own, arrival)
 
     rounds = choice_cfg.approach_rounds + choice_cfg.earlier_rounds
     target = jnp.full(states.shape[:2], T, jnp.int32)
-    out = jax.lax.scan(round_, (states, target), jnp.arange(rounds))[1]
+    carry, out0 = round_(cold, (states, target, None), 0)
+    out = jax.lax.scan(partial(round_, warm), carry, jnp.arange(1, rounds))[1]
+    out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), out0, out)
     return jax.tree_util.tree_map(lambda a: a.reshape(-1, *a.shape[2:]), out)
 
 

@@ -109,6 +109,11 @@ def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int, soft: bool) -> tuple
 
 def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
           soft=None) -> jax.Array:
+    return iterate(cfg, solver, inst, choice, pull, soft)[0]
+
+
+def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
+            soft=None, warm=None, floor=1.0):
     """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel that keep
     every constraint the choice fixes `solver.margin` inside. pull () 1/m: adds
     pull·Σ_t |p_t - g|₁, so that the plan gets as close to its goal as early as it can (a
@@ -218,5 +223,13 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
     share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
     z0 = mask([jnp.ones_like(h[0]), jnp.ones_like(h[1]), share, share, share])
-    x = jax.lax.scan(newton, (x0, t0, s0, z0), None, length=solver.iterations)[0][0]
-    return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), x.reshape(C, T, d))
+    state = (x0, t0, s0, z0)
+    if warm is not None:
+        xw, tw, sw, zw = warm
+        tw = jnp.where(absolute, jnp.maximum(tw, jnp.maximum(jnp.where(on[2], forward(xw)[epigraph] - far, 0.0),
+                                                              jnp.where(on[3], near - forward(xw)[epigraph], 0.0)) + floor), 0.0)
+        sw = [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(forward(xw), tw))]
+        zw = [jnp.where(o, jnp.maximum(z_, floor * z0_), 0.0) for o, z_, z0_ in zip(on, zw, z0)]
+        state = (xw, tw, sw, zw)
+    state = jax.lax.scan(newton, state, None, length=solver.iterations)[0]
+    return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), state[0].reshape(C, T, d)), state
