@@ -15,6 +15,7 @@ from verify.instances import crossing
 from verify.milp import Formulation, build
 
 SOLVER = interior.InteriorConfig(iterations=30)
+WARM = dataclasses.replace(SOLVER, iterations=12)  # from another LP's point
 SEEDS = (0, 1, 2, 3)
 PER_INSTANCE = 50
 
@@ -96,12 +97,22 @@ def test_fixed_choice_lp_matches_scip_with_every_choice_fixed(reference):
 
     @jax.jit
     def run(insts, choices):
-        forces = jax.vmap(lambda i, c: interior.solve(cfg, SOLVER, i, c))(insts, choices)
-        return forces, jax.vmap(lambda i, c, f: fixed.residual(cfg, i, c, f))(insts, choices, forces)
+        forces, last = jax.vmap(lambda i, c: interior.iterate(cfg, SOLVER, i, c))(insts, choices)
+        # warm: every choice from the last point of its instance's first choice (SCIP's optimal one)
+        first = np.arange(len(reference)) // PER_INSTANCE * PER_INSTANCE
+        before = jax.tree_util.tree_map(lambda a: a[first], last)
+        warm = jax.vmap(lambda i, c, w: interior.iterate(cfg, WARM, i, c, warm=w)[0])(insts, choices, before)
+        residual = lambda f: jax.vmap(lambda i, c, f: fixed.residual(cfg, i, c, f))(insts, choices, f)
+        return forces, residual(forces), warm, residual(warm)
 
-    forces, residual = run(insts, stacked)
+    cold, cold_residual, warm, warm_residual = run(insts, stacked)
+    for forces, residual in ((cold, cold_residual), (warm, warm_residual)):
+        _agrees_with_scip(reference, np.asarray(forces), np.asarray(residual))
+
+
+def _agrees_with_scip(reference, forces, residual):
     agree = feasible = 0
-    for (problem, _, _, c, planned, exact), f, r in zip(reference, np.asarray(forces), np.asarray(residual)):
+    for (problem, _, _, c, planned, exact), f, r in zip(reference, forces, residual):
         if exact is None:  # no plan meets the choice: ours cannot claim one does
             assert r > 0
             continue

@@ -16,7 +16,7 @@ Throughput: the N instances tiled to the batch (every copy planned anew), compil
 Quality: each of the N plans checked exactly (`verify.check`); feasible_frac: the share
 that is feasible; median_gap: of those, the gap to the proven optimum.
 Last line: ratio=<ours plans/s ÷ SCIP plans/s> feasible_frac=… median_gap=… plans_per_s=…
-scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<Newton steps per LP>
+scip_per_s=… instances=… candidates=<LPs per instance> lp_iterations=<Newton steps per LP, mean>
 lp_agree=<share of plans whose own feasibility flag the exact check confirms> planner=…
 
     python -m uavjax.bench.relax [--instances 48] [--batch 1024] [--planner choice|relax]
@@ -35,7 +35,7 @@ def main(argv=None):
     parser.add_argument("--vehicles", type=int, default=3)
     parser.add_argument("--batch", type=int, default=1024, help="batch size of the throughput run")
     parser.add_argument("--planner", choices=("choice", "relax"), default="choice")
-    parser.add_argument("--iterations", type=int, help="Newton steps per LP (choice) or Adam steps (relax)")
+    parser.add_argument("--iterations", type=int, help="Newton steps of a cold LP (choice) or Adam steps (relax)")
     args = parser.parse_args(argv)
 
     import jax
@@ -98,8 +98,12 @@ def main(argv=None):
     elapsed = time.perf_counter() - t0 + repair_s * args.batch / args.instances  # relax: every plan repaired
     plans_per_s = args.batch / elapsed
     scip_per_s = args.instances / scip_s
-    if args.planner == "choice":
-        candidates, iterations = int(out.candidates[0]), plan_cfg.solver.iterations
+    if args.planner == "choice":  # Newton steps per LP, on average: cold starts and warm rounds
+        rounds = plan_cfg.approach_rounds + plan_cfg.earlier_rounds
+        steps = plan_cfg.starts * (plan_cfg.solver.iterations + (rounds - 1) * plan_cfg.round_iterations) + (
+            2 * plan_cfg.solver.iterations)
+        candidates = int(out.candidates[0])
+        iterations = round(steps / candidates, 1)
     else:
         candidates, iterations = cfg.restarts * len(cfg.arrival_offsets), cfg.iterations
     print(f"ratio={plans_per_s / scip_per_s:.1f} feasible_frac={feasible / len(problems):.2f} "

@@ -16,6 +16,9 @@ sequential convex programming:
 2. `earlier_rounds` rounds the same, the goal window soft from one step before the
    arrival of the last round where that plan held (an exact penalty: where an earlier
    arrival is possible, the plan makes it, else it stays as early as it can get).
+Each round's LP differs from the one before only in some faces and the goal window, so
+after each start's first round (a cold interior point) a round starts from the last one's
+primal-dual point and takes `round_iterations` Newton steps (8, where a cold start takes 15).
 Per vehicle, the plan that meets its own constraints exactly and arrives first wins; the
 vehicles' plans are put together, their choice read off again and solved as one LP with
 every constraint hard, at those arrivals and one step later. The cheaper plan that meets
@@ -44,7 +47,9 @@ class ChoiceConfig:
     starts: paths to start from per vehicle (`relax.initial`'s restarts); approach_rounds,
     earlier_rounds: the soft rounds (see the module docstring); pull 1/m: the weight of
     Σ_t |p_t - g|₁ against the fuel (1/N); soft 1/m: the weight of the distance outside a
-    soft face or goal window; solver: the interior point of every LP.
+    soft face or goal window; solver: the interior point of every LP, its `iterations` those
+    of a cold start (each start's first round, the last joint solves); round_iterations: the
+    Newton steps of every later round, warm-started from the round before.
     """
 
     starts: int = 3
@@ -52,9 +57,8 @@ class ChoiceConfig:
     earlier_rounds: int = 3
     pull: float = 1.0
     soft: float = 100.0
-    solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=20))
-    round_iterations: int = 20
-    floor: float = 1.0
+    solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=15))
+    round_iterations: int = 8
 
     def __post_init__(self):
         def bad(name, reason):
@@ -64,6 +68,8 @@ class ChoiceConfig:
             bad("starts", "must be >= 1")
         if self.approach_rounds < 1:
             bad("approach_rounds", "must be >= 1")
+        if self.round_iterations < 1:
+            bad("round_iterations", "must be >= 1")
         if self.earlier_rounds < 0:
             bad("earlier_rounds", "must be >= 0")
         if not self.pull > 0:
@@ -112,8 +118,7 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
     read = jax.vmap(lambda s, a: choice_of(cfg, inst, s[..., :d], s[..., d:], a))
     later = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
     cold = jax.vmap(lambda c, _: interior.iterate(cfg, choice_cfg.solver, inst, c, choice_cfg.pull, choice_cfg.soft))
-    warm = jax.vmap(lambda c, w: interior.iterate(cfg, later, inst, c, choice_cfg.pull, choice_cfg.soft, w,
-                                                  choice_cfg.floor))
+    warm = jax.vmap(lambda c, w: interior.iterate(cfg, later, inst, c, choice_cfg.pull, choice_cfg.soft, w))
 
     def round_(solve, carry, k):
         states, target, it = carry

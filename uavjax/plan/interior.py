@@ -23,6 +23,7 @@ fraction 0.99 to the boundary; an infeasible choice never converges, and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,18 +42,23 @@ class InteriorConfig:
     iterations: Newton steps (predictor + corrector, one factorisation each);
     margin m: δ, how far inside each constraint a plan is planned (δ on positions, δ/dt on speeds, δ·mass/dt² on forces: `fixed.bounds`);
     elastic 1/N: γ, the cost is Σ|f| + γ/2 |f|² (a tie-break among plans of equal fuel);
-    regularization: added to the Newton matrix's diagonal (its smallest eigenvalue).
+    regularization: added to the Newton matrix's diagonal (its smallest eigenvalue);
+    warm_floor: a warm start's slacks (m, m/s, N: the scaled rows' units) and duals (× the
+    cold start's) are moved at least this far off zero, so that its first steps are not
+    blocked by the bounds the last point touched (0.01 measured 4x the gap of 1).
     """
 
     iterations: int = 30
     margin: float = 0.01
     elastic: float = 1e-4
     regularization: float = 1e-7
+    warm_floor: float = 1.0
 
     def __post_init__(self):
         for name, ok, why in (("iterations", self.iterations >= 1, ">= 1"), ("margin", self.margin >= 0, ">= 0"),
                               ("elastic", self.elastic >= 0, ">= 0"),
-                              ("regularization", self.regularization > 0, "> 0")):
+                              ("regularization", self.regularization > 0, "> 0"),
+                              ("warm_floor", self.warm_floor > 0, "> 0")):
             if not ok:
                 raise ValueError(f"interior.{name}: must be {why}, got {getattr(self, name)}")
 
@@ -107,13 +113,19 @@ def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int, soft: bool) -> tuple
             (weighted, 1.0, -1.0), (weighted, -1.0, -1.0), (weighted, 0.0, -1.0))
 
 
+class Iterate(NamedTuple):
+    """A primal-dual point of ONE instance's LP: x (n,) the variables; t (W,) the epigraphs
+    of the weighted rows; slack, dual: per inequality group (`_groups`) s >= 0 and z >= 0
+    on its rows."""
+
+    x: jax.Array
+    t: jax.Array
+    slack: list
+    dual: list
+
+
 def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
           soft=None) -> jax.Array:
-    return iterate(cfg, solver, inst, choice, pull, soft)[0]
-
-
-def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
-            soft=None, warm=None, floor=1.0):
     """ONE instance's LP for ONE choice: the forces (C, T, d) N of least fuel that keep
     every constraint the choice fixes `solver.margin` inside. pull () 1/m: adds
     pull·Σ_t |p_t - g|₁, so that the plan gets as close to its goal as early as it can (a
@@ -121,6 +133,15 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     faces and the goal window become a cost, soft × the distance outside them (an exact
     penalty: the plan that violates the choice least, which always exists). After
     `solver.iterations` Newton steps; `fixed.residual` decides whether the choice holds."""
+    return iterate(cfg, solver, inst, choice, pull, soft)[0]
+
+
+def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
+            soft=None, warm: Iterate | None = None) -> tuple[jax.Array, Iterate]:
+    """`solve`, and the last primal-dual point; warm: start from the point of an LP of the
+    same shape (the same `soft`, another choice or goal), its slacks and duals moved
+    `solver.warm_floor` off their bounds, which costs a few Newton steps where a cold start
+    costs 15-20 (docs/models.md)."""
     C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
     n = C * T * d
     layout = fixed.layout(cfg, C)
@@ -212,7 +233,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         dx, dt, ds, dz = direction(mask([s_ * z_ + ds_ * dz_ - centring * mu
                                          for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))  # corrector
         a = 0.99 * longest(ds, dz)
-        new = (x + a * dx, t + a * dt, [jnp.where(o, s_ + a * ds_, 1.0) for o, s_, ds_ in zip(on, s, ds)],
+        new = Iterate(x + a * dx, t + a * dt, [jnp.where(o, s_ + a * ds_, 1.0) for o, s_, ds_ in zip(on, s, ds)],
                [jnp.where(o, z_ + a * dz_, 0.0) for o, z_, dz_ in zip(on, z, dz)])
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(new)]))
         # an infeasible choice drives the iterate off to infinity: keep the last finite one
@@ -223,13 +244,12 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
     share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
     z0 = mask([jnp.ones_like(h[0]), jnp.ones_like(h[1]), share, share, share])
-    state = (x0, t0, s0, z0)
+    state = Iterate(x0, t0, s0, z0)
     if warm is not None:
-        xw, tw, sw, zw = warm
-        tw = jnp.where(absolute, jnp.maximum(tw, jnp.maximum(jnp.where(on[2], forward(xw)[epigraph] - far, 0.0),
-                                                              jnp.where(on[3], near - forward(xw)[epigraph], 0.0)) + floor), 0.0)
-        sw = [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(forward(xw), tw))]
-        zw = [jnp.where(o, jnp.maximum(z_, floor * z0_), 0.0) for o, z_, z0_ in zip(on, zw, z0)]
-        state = (xw, tw, sw, zw)
+        floor, r = solver.warm_floor, forward(warm.x)
+        t = jnp.where(absolute, jnp.maximum(warm.t, jnp.maximum(jnp.where(on[2], r[epigraph] - far, 0.0),
+                                                                 jnp.where(on[3], near - r[epigraph], 0.0)) + floor), 0.0)
+        state = Iterate(warm.x, t, [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(r, t))],
+                        [jnp.where(o, jnp.maximum(z_, floor * z0_), 0.0) for o, z_, z0_ in zip(on, warm.dual, z0)])
     state = jax.lax.scan(newton, state, None, length=solver.iterations)[0]
-    return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), state[0].reshape(C, T, d)), state
+    return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), state.x.reshape(C, T, d)), state
