@@ -190,3 +190,7 @@ def test_bad_settings_name_the_field():
         choice.ChoiceConfig(starts=0)
     with pytest.raises(ValueError, match="choice.soft"):
         choice.ChoiceConfig(pull=10.0, soft=50.0)
+    with pytest.raises(ValueError, match="choice.round_iterations"):
+        choice.ChoiceConfig(round_iterations=0)
+    with pytest.raises(ValueError, match="interior.warm_floor"):
+        interior.InteriorConfig(warm_floor=0.0)

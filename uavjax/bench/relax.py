@@ -101,7 +101,7 @@ def main(argv=None):
     if args.planner == "choice":  # Newton steps per LP, on average: cold starts and warm rounds
         rounds = plan_cfg.approach_rounds + plan_cfg.earlier_rounds
         steps = plan_cfg.starts * (plan_cfg.solver.iterations + (rounds - 1) * plan_cfg.round_iterations) + (
-            2 * plan_cfg.solver.iterations)
+            2 * plan_cfg.hard_iterations)
         candidates = int(out.candidates[0])
         iterations = round(steps / candidates, 1)
     else:

@@ -18,7 +18,8 @@ sequential convex programming:
    arrival is possible, the plan makes it, else it stays as early as it can get).
 Each round's LP differs from the one before only in some faces and the goal window, so
 after each start's first round (a cold interior point) a round starts from the last one's
-primal-dual point and takes `round_iterations` Newton steps (8, where a cold start takes 15).
+primal-dual point and takes `round_iterations` Newton steps (8, where a cold start takes 15);
+the last joint solves start from the picked plans (10 steps).
 Per vehicle, the plan that meets its own constraints exactly and arrives first wins; the
 vehicles' plans are put together, their choice read off again and solved as one LP with
 every constraint hard, at those arrivals and one step later. The cheaper plan that meets
@@ -48,8 +49,9 @@ class ChoiceConfig:
     earlier_rounds: the soft rounds (see the module docstring); pull 1/m: the weight of
     Σ_t |p_t - g|₁ against the fuel (1/N); soft 1/m: the weight of the distance outside a
     soft face or goal window; solver: the interior point of every LP, its `iterations` those
-    of a cold start (each start's first round, the last joint solves); round_iterations: the
-    Newton steps of every later round, warm-started from the round before.
+    of a cold start (each start's first round); round_iterations: the Newton steps of every
+    later round, warm-started from the round before; hard_iterations: those of the last
+    joint solves, started from the picked plans' positions (the duals cold).
     """
 
     starts: int = 3
@@ -59,6 +61,7 @@ class ChoiceConfig:
     soft: float = 100.0
     solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=15))
     round_iterations: int = 8
+    hard_iterations: int = 10
 
     def __post_init__(self):
         def bad(name, reason):
@@ -68,8 +71,9 @@ class ChoiceConfig:
             bad("starts", "must be >= 1")
         if self.approach_rounds < 1:
             bad("approach_rounds", "must be >= 1")
-        if self.round_iterations < 1:
-            bad("round_iterations", "must be >= 1")
+        for name in ("round_iterations", "hard_iterations"):
+            if getattr(self, name) < 1:
+                bad(name, "must be >= 1")
         if self.earlier_rounds < 0:
             bad("earlier_rounds", "must be >= 0")
         if not self.pull > 0:
@@ -154,7 +158,9 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     # all together, every constraint hard: at those arrivals, and one step later (room for the margin)
     choices = jax.vmap(lambda late: choice_of(cfg, inst, states[..., :d], states[..., d:],
                                               jnp.minimum(arrival + late, T)))(jnp.arange(2))
-    joint = jax.vmap(lambda c: plan_of(cfg, inst, interior.solve(cfg, choice_cfg.solver, inst, c)))(choices)
+    primal = (states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1)
+    hard = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.hard_iterations)
+    joint = jax.vmap(lambda c: plan_of(cfg, inst, interior.iterate(cfg, hard, inst, c, primal=primal)[0]))(choices)
     ok = joint.violation <= 0.0
     best = jnp.argmin(jnp.where(ok, joint.cost, 1e9 + joint.violation))
     take = lambda tree: jax.tree_util.tree_map(lambda a: a[best], tree)

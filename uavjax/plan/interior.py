@@ -100,7 +100,7 @@ def _blocks(layout: fixed.Layout, flat: jax.Array) -> dict:
             for name, (start, shape) in layout.blocks.items()}
 
 
-def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int, soft: bool) -> tuple[tuple[slice, float, float], ...]:
+def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int) -> tuple[tuple[slice, float, float], ...]:
     """The inequalities σ r + τ t <= h as groups of rows, each a slice of the rows r (in
     `fixed._order`, then the goal rows) with its σ and τ: the upper bounds (σ 1), the lower
     bounds (σ -1), and on the rows with a cost w·dist(r, [a, b]) its epigraph t:
@@ -108,7 +108,7 @@ def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int, soft: bool) -> tuple
     start = lambda name: layout.blocks[name][0]
     end = lambda name: start(name) + int(np.prod(layout.blocks[name][1]))
     bounded = end("control") if cfg.dim == 3 else end("position")  # 2-D forces: no bound but the H-gon
-    weighted = slice(start("position") if soft else start("control"), m)
+    weighted = slice(start("position"), m)  # the position rows' slots are off unless soft: one shape for all
     return ((slice(0, bounded), 1.0, 0.0), (slice(end("force"), bounded), -1.0, 0.0),
             (weighted, 1.0, -1.0), (weighted, -1.0, -1.0), (weighted, 0.0, -1.0))
 
@@ -137,11 +137,11 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
 
 
 def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
-            soft=None, warm: Iterate | None = None) -> tuple[jax.Array, Iterate]:
+            soft=None, warm: Iterate | None = None, primal: jax.Array | None = None) -> tuple[jax.Array, Iterate]:
     """`solve`, and the last primal-dual point; warm: start from the point of an LP of the
     same shape (the same `soft`, another choice or goal), its slacks and duals moved
     `solver.warm_floor` off their bounds, which costs a few Newton steps where a cold start
-    costs 15-20 (docs/models.md)."""
+    costs 15-20 (docs/models.md); primal (n,): start from these variables, the duals cold."""
     C, T, d = inst.start.shape[0], cfg.horizon, cfg.dim
     n = C * T * d
     layout = fixed.layout(cfg, C)
@@ -174,7 +174,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         far = far.at[position_rows].set(limits[2][1] * scale[position_rows])
     quadratic = jnp.zeros(m, dtype).at[control].set(solver.elastic / scale[control] ** 2)
 
-    groups = _groups(cfg, layout, m, soft is not None)
+    groups = _groups(cfg, layout, m)
     epigraph = groups[2][0]
     weight, near, far = weight[epigraph], near[epigraph], far[epigraph]
     absolute = weight > 0
@@ -245,6 +245,8 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
     z0 = mask([jnp.ones_like(h[0]), jnp.ones_like(h[1]), share, share, share])
     state = Iterate(x0, t0, s0, z0)
+    if primal is not None:
+        warm = Iterate(primal, jnp.zeros_like(t0), s0, [jnp.zeros_like(z_) for z_ in z0])
     if warm is not None:
         floor, r = solver.warm_floor, forward(warm.x)
         t = jnp.where(absolute, jnp.maximum(warm.t, jnp.maximum(jnp.where(on[2], r[epigraph] - far, 0.0),
