@@ -13,11 +13,13 @@ The problem, in the scaled rows r = A x of `fixed` (every row of A unit norm):
 the fuel Σ|f| (thesis 3.1) on the force rows, optionally a pull Σ|p - g| on rows of their
 own and the box faces and goal window made soft on the position rows, each distance an
 epigraph t. Each Newton step is one Cholesky factorisation of the n × n matrix
-Aᵀ D A + Q, D diagonal over the rows (the epigraph variables eliminated into it), which
+Aᵀ D A + Q, D diagonal over the rows (the epigraph variables eliminated into it; each
+group of inequalities only on the rows that can have it, `_groups`), which
 `gram` forms from the rows' structure (time maps ⊗ directions) in O(C T³) rather than
 O(m n²). Mehrotra's predictor-corrector, one step length for primal and dual, the
 fraction 0.99 to the boundary; an infeasible choice never converges, and
-`fixed.residual` rejects it.
+`fixed.residual` rejects it. `iterate` also starts from the point of a neighbouring LP
+(a warm start: 8-12 steps, not 15-30).
 """
 
 from __future__ import annotations
@@ -216,8 +218,10 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
                 [sign * v for (_, sign, _), v in zip(groups, folded)])))
             dr = forward(dx)
             dt = jnp.where(absolute, (b_t - d_xt * dr[epigraph]) / d_t, 0.0)
-            dz = mask([w_ * (a_ + p_) - c_ / s_ for a_, w_, p_, c_, s_ in zip(lhs(dr, dt), w, primal, complementarity, s)])
-            ds = mask([-(c_ + s_ * dz_) / jnp.where(o, z_, 1.0) for c_, s_, dz_, z_, o in zip(complementarity, s, dz, z, on)])
+            dz = mask([w_ * (a_ + p_) - c_ / s_
+                       for a_, w_, p_, c_, s_ in zip(lhs(dr, dt), w, primal, complementarity, s)])
+            ds = mask([-(c_ + s_ * dz_) / jnp.where(o, z_, 1.0)
+                       for c_, s_, dz_, z_, o in zip(complementarity, s, dz, z, on)])
             return dx, dt, ds, dz
 
         def longest(ds, dz):  # the largest step <= 1 that keeps s and z >= 0
@@ -234,12 +238,13 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
                                          for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))  # corrector
         a = 0.99 * longest(ds, dz)
         new = Iterate(x + a * dx, t + a * dt, [jnp.where(o, s_ + a * ds_, 1.0) for o, s_, ds_ in zip(on, s, ds)],
-               [jnp.where(o, z_ + a * dz_, 0.0) for o, z_, dz_ in zip(on, z, dz)])
+                      [jnp.where(o, z_ + a * dz_, 0.0) for o, z_, dz_ in zip(on, z, dz)])
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(new)]))
         # an infeasible choice drives the iterate off to infinity: keep the last finite one
         return jax.tree_util.tree_map(lambda a_, b_: jnp.where(finite, a_, b_), new, state), None
 
-    t0 = jnp.where(absolute, jnp.maximum(jnp.where(on[2], -far, 0.0), jnp.where(on[3], near, 0.0)) + 1.0, 0.0)
+    outside = lambda r: jnp.maximum(jnp.where(on[2], r - far, 0.0), jnp.where(on[3], near - r, 0.0))
+    t0 = jnp.where(absolute, outside(0.0) + 1.0, 0.0)
     s0 = [jnp.where(o, jnp.maximum(h_ - a_, 1.0), 1.0) for o, h_, a_ in zip(on, h, lhs(jnp.zeros(m, dtype), t0))]
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
     share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
@@ -249,9 +254,9 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         warm = Iterate(primal, jnp.zeros_like(t0), s0, [jnp.zeros_like(z_) for z_ in z0])
     if warm is not None:
         floor, r = solver.warm_floor, forward(warm.x)
-        t = jnp.where(absolute, jnp.maximum(warm.t, jnp.maximum(jnp.where(on[2], r[epigraph] - far, 0.0),
-                                                                 jnp.where(on[3], near - r[epigraph], 0.0)) + floor), 0.0)
-        state = Iterate(warm.x, t, [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(r, t))],
+        t = jnp.where(absolute, jnp.maximum(warm.t, outside(r[epigraph]) + floor), 0.0)
+        state = Iterate(warm.x, t,
+                        [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(r, t))],
                         [jnp.where(o, jnp.maximum(z_, floor * z0_), 0.0) for o, z_, z0_ in zip(on, warm.dual, z0)])
     state = jax.lax.scan(newton, state, None, length=solver.iterations)[0]
     return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), state.x.reshape(C, T, d)), state
