@@ -74,7 +74,9 @@ def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
     fields = dict(kv.split("=") for kv in line.split())
     assert {"feasible_frac", "median_gap", "plans_per_s", "scip_per_s", "instances", "candidates", "lp_iterations",
             "lp_agree"} <= set(fields)
-    assert fields["lp_iterations"] == "15" and fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
+    # Newton steps per LP, the mean: 3 starts × (15 cold + 4 rounds × 8 warm) + 2 joint solves × 10, over 17 LPs
+    assert fields["lp_iterations"] == f"{(3 * (15 + 4 * 8) + 2 * 10) / 17:.1f}" and fields["candidates"] == "17"
+    assert fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
 
 
 def test_encounters_bench_agrees_with_numpy_and_reports_a_ratio(capsys):
