@@ -24,7 +24,7 @@ run: $(VENV)/.installed
 	$(BIN)/uavjax eval $(ARGS)
 
 test: $(VENV)/.installed-test
-	$(BIN)/pytest -n auto --dist loadgroup
+	$(BIN)/pytest -n auto --dist loadgroup --no-loadscope-reorder
 
 bench: $(VENV)/.installed-test
 	$(BIN)/python -m uavjax.bench.tracking

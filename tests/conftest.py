@@ -26,11 +26,20 @@ import pytest
 # tests stay in one worker, so a module fixture is computed once; files that share a
 # session fixture are one group.
 SHARED = {"test_convert": "test_relax"}  # relax_run
+# The groups that take longest (`--durations`), handed out first (with
+# --no-loadscope-reorder, xdist hands groups out in collection order): a long group
+# started last would leave the other cores idle while it runs.
+SLOWEST = ("test_cli", "test_closed_loop", "test_falsify", "test_relax", "test_readme", "test_fixed", "test_bench",
+           "test_imm", "test_horizon", "test_chapter2", "test_replay")
 
 
 def pytest_collection_modifyitems(items):
+    group = lambda item: SHARED.get(item.path.stem, item.path.stem)
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(SHARED.get(item.path.stem, item.path.stem)))
+        item.add_marker(pytest.mark.xdist_group(group(item)))
+    rank = lambda g: SLOWEST.index(g) if g in SLOWEST else len(SLOWEST)
+    order = {id(item): (rank(group(item)), i) for i, item in enumerate(items)}
+    items.sort(key=lambda item: order[id(item)])  # stable within a group: its fixtures' order stays
 
 
 @pytest.fixture(scope="session")

@@ -11,6 +11,10 @@ import pytest
 
 import verify
 from uavjax.plan import choice, fixed, interior, relax
+from uavjax.plan.convert import lookahead_steps, to_problem
+from uavjax.plan.pipeline import run_batch
+from uavjax.sim.scenario import ScenarioConfig
+from uavjax.sim.setup import PlannerConfig, Setup
 from verify.instances import crossing
 from verify.milp import Formulation, build
 
@@ -183,6 +187,28 @@ def test_planner_plans_a_3d_formation_past_a_box_as_scip_does():
     assert optimum - 1e-6 <= float(exact.cost) <= optimum * (1 + 1e-3)  # measured: 7e-6 above
 
 
+def test_planner_choice_in_the_pipeline_flies_plans_that_pass_the_exact_check():
+    """`uavjax eval planner=choice`: each scenario's plan, mapped onto the problem the eval
+    certifies (`to_problem`, boxes grown by the tracker's 2σ), passes the exact check
+    wherever the planner calls it feasible, and the flight follows it."""
+    scenario = ScenarioConfig(horizon=30, airspace=(900.0, 900.0, 300.0), n_uavs=(2, 2), n_intruders=(1, 2),
+                              n_boxes=(1, 2), n_popups=(0, 1), box_size=(60.0, 150.0))
+    setup = Setup(scenario=scenario, planner=PlannerConfig(name="choice", step=3, lookahead=15.0))
+    out = jax.device_get(run_batch(setup, jax.random.key(5), 0, 4))
+    until = lookahead_steps(setup.scenario, 3, 15.0)
+    feasible = 0
+    for i in range(4):
+        one = relax.take(out, i)
+        pl = one.planned
+        p = to_problem(setup, one.scenario, (pl.intruder_centre, pl.intruder_half), 3, pl.known, until)
+        exact = verify.check(p, relax.to_plan(pl.plan, pl.instance, p))
+        if float(pl.plan.violation) <= 0.0:
+            assert exact.feasible, exact.violations[:3]
+            feasible += 1
+    assert feasible >= 2, feasible
+    np.testing.assert_allclose(out.flight.states[:, :, ::3], out.planned.plan.states, rtol=1e-5, atol=1e-2)
+
+
 def test_bad_settings_name_the_field():
     with pytest.raises(ValueError, match="interior.iterations"):
         interior.InteriorConfig(iterations=0)
@@ -194,3 +220,5 @@ def test_bad_settings_name_the_field():
         choice.ChoiceConfig(round_iterations=0)
     with pytest.raises(ValueError, match="interior.warm_floor"):
         interior.InteriorConfig(warm_floor=0.0)
+    with pytest.raises(ValueError, match="planner.replan: planner=choice plans once"):
+        PlannerConfig(name="choice", replan=5.0)

@@ -1,8 +1,9 @@
 """Certify the plans of `uavjax eval` (and of `uavjax certify-batch`): one job per plan.
 
 Each plan to certify is a bundle file (its `verify.Problem` on the plan grid and the
-relaxation's `verify.Plan`), so anyone can re-run `uavjax certify` on it. A job repairs
-the plan into an exactly feasible one and certifies it with SCIP (`verify.certify`),
+planner's `verify.Plan`), so anyone can re-run `uavjax certify` on it. A job repairs a
+plan that fails the exact check into an exactly feasible one (a plan that passes is
+certified as it came) and certifies it with SCIP (`verify.certify`),
 warm-started from it (path "warm") or cold ("cold"); it writes its record beside the
 bundle, atomically, as soon as it is known, so an interrupted run keeps what it has and
 a rerun does no plan twice. Jobs run serially, on a local process pool or on Ray
@@ -51,16 +52,18 @@ def write_bundles(setup, kept, paths: list[Path]) -> None:
 
 
 def certify_plan(problem: verify.Problem, guess: verify.Plan, limits: verify.Limits, path: str = "warm") -> dict:
-    """The certificate of a heuristic plan as a JSON-ready record: its exact check; its
-    repair (discrete choices kept, arrival free); `verify.certify` of the repaired plan,
-    SCIP warm-started from it or cold (`path`). verdict is the certificate's; `best_gap`
+    """The certificate of a heuristic plan as a JSON-ready record: its exact check; where
+    that fails, its repair (discrete choices kept, arrival free); `verify.certify` of the
+    plan (repaired where it was), SCIP warm-started from it or cold (`path`). A plan that
+    passes the check is certified as it came, so its gap is its own. verdict is the
+    certificate's; `best_gap`
     is the gap of the best plan either side found (the repaired one or SCIP's), so
     `best_gap <= limits.gap` means the ENCOUNTER is solved, whatever the heuristic did."""
     if path not in PATHS:
         raise ValueError(f"path: must be one of {PATHS}, got {path!r}")
     t0 = time.perf_counter()
     raw = verify.check(problem, guess)
-    repaired, why = verify.repair(problem, guess, free_arrival=True)
+    repaired, why = (guess, "") if raw.feasible else verify.repair(problem, guess, free_arrival=True)
     repair_s = time.perf_counter() - t0
     cert = verify.certify(problem, repaired if repaired is not None else guess, limits, warm=path == "warm")
     cost = None if cert.cost is None else float(cert.cost)
@@ -74,6 +77,7 @@ def certify_plan(problem: verify.Problem, guess: verify.Plan, limits: verify.Lim
         "boxes": problem.n_boxes,
         "relax_exact_feasible": raw.feasible,
         "relax_violations": len(raw.violations),
+        "repaired": not raw.feasible,
         "relax_cost": None if raw.cost is None else float(raw.cost),
         "repaired_feasible": repaired is not None and cert.feasibility.feasible,
         "repaired_cost": cost,

@@ -16,13 +16,19 @@ from ..sim.safety import Metrics, evaluate
 from ..sim.scenario import Scenario, sample, sample_one
 from ..sim.setup import PlannerConfig, Setup, oracle_of
 from ..sim.tracking import Track, track
-from . import closed_loop, relax
+from . import choice, closed_loop, relax
 from .baseline import straight
+
+
+def _choice(cfg, inst, key):
+    return choice.plan(cfg, choice.ChoiceConfig(), inst, key).plan
+
 
 PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
     "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
     "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else relax.plan)(setup, *a),
+    "choice": lambda setup, *a: relax.plan(setup, *a, solve=_choice),
     "oracle": closed_loop.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)

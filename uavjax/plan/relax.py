@@ -729,17 +729,19 @@ class Planned:
     replans: jax.Array
 
 
-def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
+def plan(setup: Setup, scenario, track_, received, key, solve=None) -> tuple[Trajectory, Planned]:
     """`planner=relax` for ONE scenario: at step 0, predict every intruder the tracker has a
-    report of (box: `Setup.intruder_half`, the `planner.protect` volume, + 2σ, thesis 3.34), relax the scenario's MILP on the plan
-    grid, and fly the plan's forces, each held for `step` scenario steps (zero-order hold,
-    so the flight passes exactly through the plan's states)."""
+    report of (box: `Setup.intruder_half`, the `planner.protect` volume, + 2σ, thesis 3.34),
+    plan the scenario's MILP on the plan grid (`solve(cfg, inst, key) -> Relaxed`; default
+    the relaxation, `planner=choice` the discrete-choice planner), and fly the plan's forces,
+    each held for `step` scenario steps (zero-order hold, so the flight passes exactly
+    through the plan's states)."""
     cfg, step = setup.scenario, setup.planner.step
     boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.intruder_half(), every=step,
                            turn_steps=setup.tracking.turn_steps(cfg.dt))
     known = received[0]
     inst = from_scenario(setup, scenario, boxes, known)
-    result = relax(scenario_config(setup), inst, key)
+    result = (solve or relax)(scenario_config(setup), inst, key)
     controls = jnp.repeat(result.controls, step, axis=1)
     ad, bd = discretize(cfg.dim, cfg.dt, cfg.vehicle.mass, cfg.vehicle.damping)
     states = jax.vmap(lambda s0, u: rollout(ad, bd, s0, u))(scenario.uav_start, controls)

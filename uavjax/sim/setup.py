@@ -11,7 +11,7 @@ from .safety import SafetyConfig
 from .scenario import ScenarioConfig
 from .tracking import TrackerConfig, axis_models
 
-PLANNER_NAMES = ("straight", "relax", "oracle")
+PLANNER_NAMES = ("straight", "relax", "choice", "oracle")
 PROTECTED = ("nmac", "well-clear")
 
 
@@ -19,8 +19,10 @@ PROTECTED = ("nmac", "well-clear")
 class PlannerConfig:
     """Static planner settings (`planner=` in `uavjax eval`).
 
-    name: "straight", "relax" or "oracle" (relax with the true intruder paths). For relax
-    and oracle: step, the planning time step in scenario steps (the plan's forces are held
+    name: "straight", "relax" (the relaxation, `uavjax.plan.relax`), "choice" (the
+    discrete-choice planner, `uavjax.plan.choice`: plans exactly feasible as they come out,
+    open loop only, its own schedule `ChoiceConfig`) or "oracle" (relax with the true
+    intruder paths). For relax, choice and oracle: step, the planning time step in scenario steps (the plan's forces are held
     for `step` steps; it must divide the horizon); lookahead s, how far ahead the
     intruders' predicted boxes count (beyond it their 2σ is too wide to plan against:
     re-planning, not a longer prediction, handles later encounters); replan s, how often
@@ -77,6 +79,9 @@ class PlannerConfig:
             bad("arrival_offsets", "must be non-negative steps")
         if not self.replan >= 0:
             bad("replan", "must be >= 0 s")
+        if self.name == "choice" and self.replan != 0:
+            bad("replan", "planner=choice plans once and flies it open loop (the closed loop re-plans with "
+                          "planner=relax): must be 0")
         if self.name == "oracle" and self.replan == 0:
             bad("replan", "planner=oracle is a closed loop: must be > 0 s")
         for name in ("iterations", "restarts", "replan_iterations", "replan_restarts", "first_restarts"):

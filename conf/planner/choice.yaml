@@ -1,0 +1,15 @@
+# The discrete-choice planner (uavjax.plan.choice): per box and step a face, per vehicle
+# pair a separation face, the arrival step, read off paths and improved by rounds of exact
+# LPs (interior point), all batched. Its plans meet every constraint exactly as they come
+# out (planned `margin` inside, checked without it), so `verify.sample` of them are
+# certified by SCIP with no repair. Open loop only (replan: 0); its rounds are
+# uavjax.plan.choice.ChoiceConfig's defaults.
+defaults:
+  - planner_schema
+  - _self_
+
+name: choice
+step: 5              # plan step, in scenario steps (must divide scenario.horizon)
+lookahead: 30.0      # s: how far ahead intruder predictions count
+margin: 0.5          # m: how far inside each position constraint the plan is made
+replan: 0.0
