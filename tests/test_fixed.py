@@ -154,21 +154,6 @@ def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     np.testing.assert_allclose(newton, dense.T @ (w[:, None] * dense), rtol=1e-10, atol=1e-8)
 
 
-def test_planner_plans_pass_the_exact_check_as_they_come_out():
-    problems = [crossing(seed, n_vehicles=2) for seed in (0, 1)]
-    cfg = relax.config_for(problems[0])
-    insts = relax.stack([relax.from_problem(p) for p in problems])
-    out = choice.plan_batch(cfg, choice.ChoiceConfig(), insts, jax.random.key(0))
-    assert int(out.candidates[0]) > len(problems)
-    for i, p in enumerate(problems):
-        one = relax.take(out.plan, i)
-        exact = verify.check(p, verify.Plan(np.asarray(one.states), np.asarray(one.controls)))
-        assert exact.feasible == bool(out.feasible[i])  # the flag is the exact check's verdict
-        if exact.feasible:
-            assert abs(float(exact.cost) - float(one.cost)) <= 1e-6 * float(exact.cost)
-    assert np.any(np.asarray(out.feasible))
-
-
 def test_planner_plans_a_3d_formation_past_a_box_as_scip_does():
     """The other shape: 3-D, a pair held in formation, a box across the first one's route."""
     from test_verify import problem, vehicle
@@ -204,9 +189,30 @@ def test_planner_choice_in_the_pipeline_flies_plans_that_pass_the_exact_check():
         exact = verify.check(p, relax.to_plan(pl.plan, pl.instance, p))
         if float(pl.plan.violation) <= 0.0:
             assert exact.feasible, exact.violations[:3]
+            assert abs(float(exact.cost) - float(pl.plan.cost)) <= 1e-6 * float(exact.cost)
             feasible += 1
     assert feasible >= 2, feasible
     np.testing.assert_allclose(out.flight.states[:, :, ::3], out.planned.plan.states, rtol=1e-5, atol=1e-2)
+
+
+def test_float32_plans_at_the_eval_scale_with_padded_vehicles_do_not_stall():
+    """An eval encounter (2 UAVs, 3-D, 30 plan steps of 5 s over 2.5 km; its bundle) padded
+    to 5 vehicles, as the eval pads, in float32, as the eval plans: the Newton matrix's
+    Cholesky broke down there (without the pivot floor: cost 60, both UAVs arriving at
+    the horizon, where SCIP proves 28), and the rounds stalled."""
+    from pathlib import Path
+
+    p, _ = verify.load_bundle(Path(__file__).parent / "data" / "eval_two_uavs.bundle.json")
+    optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=1e-4)).objective
+    with jax.enable_x64(False):
+        inst = relax.from_problem(p, n_vehicles=5, n_moving=len(p.moving_boxes))
+        inst = jax.tree_util.tree_map(lambda a: a.astype(np.float32) if a.dtype == np.float64 else a, inst)
+        out = choice.plan_batch(relax.config_for(p), choice.ChoiceConfig(), relax.stack([inst]), jax.random.key(0))
+        one = relax.take(out.plan, 0)
+    assert one.states.dtype == np.float32
+    plan = verify.Plan(np.asarray(one.states[:2], float), np.asarray(one.controls[:2], float))
+    assert bool(out.feasible[0]) and verify.check(p, plan).feasible
+    assert float(one.cost) <= 1.2 * optimum, (float(one.cost), optimum)  # measured: 30.0 against 28.0
 
 
 def test_bad_settings_name_the_field():

@@ -207,7 +207,12 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         rows = spread(w[:2] + [w[2] + w[3] - jnp.where(absolute, d_xt**2 / d_t, 0.0)]) + quadratic
         gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2)) + jnp.diag(
             rows[m - n :] + solver.regularization)
-        factor = jax.scipy.linalg.cho_factor(gram_, lower=True)
+        # a pivot floor of eps × the largest pivot: in float32 the matrix's condition near
+        # the optimum (weights z/s from 1e-6 to 1e6) breaks the Cholesky down from ~450
+        # unknowns (the eval's 5 UAVs × 30 steps × 3 axes), a NaN step, and the iterate
+        # stalls; the residuals stay exact, so only the step is inexact
+        pivot = jnp.finfo(dtype).eps * jnp.max(jnp.diag(gram_))
+        factor = jax.scipy.linalg.cho_factor(gram_ + pivot * jnp.eye(n, dtype=dtype), lower=True)
 
         def direction(complementarity):
             rho = mask([w_ * p_ - c_ / s_ for w_, p_, c_, s_ in zip(w, primal, complementarity, s)])
