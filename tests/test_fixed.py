@@ -3,6 +3,7 @@ and the planner built on them (`uavjax.plan.choice`) against SCIP: the same MILP
 discrete choice fixed, and the exact check."""
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -200,8 +201,6 @@ def test_float32_plans_at_the_eval_scale_with_padded_vehicles_do_not_stall():
     to 5 vehicles, as the eval pads, in float32, as the eval plans: the Newton matrix's
     Cholesky broke down there (without the pivot floor: cost 60, both UAVs arriving at
     the horizon, where SCIP proves 28), and the rounds stalled."""
-    from pathlib import Path
-
     p, _ = verify.load_bundle(Path(__file__).parent / "data" / "eval_two_uavs.bundle.json")
     optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=1e-4)).objective
     with jax.enable_x64(False):

@@ -56,9 +56,8 @@ def certify_plan(problem: verify.Problem, guess: verify.Plan, limits: verify.Lim
     that fails, its repair (discrete choices kept, arrival free); `verify.certify` of the
     plan (repaired where it was), SCIP warm-started from it or cold (`path`). A plan that
     passes the check is certified as it came, so its gap is its own. verdict is the
-    certificate's; `best_gap`
-    is the gap of the best plan either side found (the repaired one or SCIP's), so
-    `best_gap <= limits.gap` means the ENCOUNTER is solved, whatever the heuristic did."""
+    certificate's; `best_gap` is the gap of the best plan either side found (the heuristic's
+    or SCIP's), so `best_gap <= limits.gap` means the ENCOUNTER is solved, whatever the heuristic did."""
     if path not in PATHS:
         raise ValueError(f"path: must be one of {PATHS}, got {path!r}")
     t0 = time.perf_counter()
