@@ -99,11 +99,8 @@ def main(argv=None):
     plans_per_s = args.batch / elapsed
     scip_per_s = args.instances / scip_s
     if args.planner == "choice":  # Newton steps per LP, on average: cold starts and warm rounds
-        rounds = plan_cfg.approach_rounds + plan_cfg.earlier_rounds
-        steps = plan_cfg.starts * (plan_cfg.solver.iterations + (rounds - 1) * plan_cfg.round_iterations) + (
-            2 * plan_cfg.hard_iterations)
         candidates = int(out.candidates[0])
-        iterations = round(steps / candidates, 1)
+        iterations = round(plan_cfg.newton_steps / candidates, 1)
     else:
         candidates, iterations = cfg.restarts * len(cfg.arrival_offsets), cfg.iterations
     print(f"ratio={plans_per_s / scip_per_s:.1f} feasible_frac={feasible / len(problems):.2f} "

@@ -63,6 +63,13 @@ class ChoiceConfig:
     round_iterations: int = 8
     hard_iterations: int = 10
 
+    @property
+    def newton_steps(self) -> int:
+        """Newton steps per instance: each start's cold round and warm later rounds, then
+        the two joint solves."""
+        rounds = self.approach_rounds + self.earlier_rounds
+        return self.starts * (self.solver.iterations + (rounds - 1) * self.round_iterations) + 2 * self.hard_iterations
+
     def __post_init__(self):
         def bad(name, reason):
             raise ValueError(f"choice.{name}: {reason}, got {getattr(self, name)}")

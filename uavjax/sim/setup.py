@@ -22,12 +22,13 @@ class PlannerConfig:
     name: "straight", "relax" (the relaxation, `uavjax.plan.relax`), "choice" (the
     discrete-choice planner, `uavjax.plan.choice`: plans exactly feasible as they come out,
     open loop only, its own schedule `ChoiceConfig`) or "oracle" (relax with the true
-    intruder paths). For relax, choice and oracle: step, the planning time step in scenario steps (the plan's forces are held
-    for `step` steps; it must divide the horizon); lookahead s, how far ahead the
-    intruders' predicted boxes count (beyond it their 2σ is too wide to plan against:
-    re-planning, not a longer prediction, handles later encounters); replan s, how often
-    the closed loop re-plans (a multiple of the plan step, at most the look-ahead; 0: plan
-    once at step 0 and fly it open loop, relax only); the relaxation's schedule (see
+    intruder paths). For relax, choice and oracle: step, the planning time step in
+    scenario steps (the plan's forces are held for `step` steps; it must divide the
+    horizon); lookahead s, how far ahead the intruders' predicted boxes count (beyond it
+    their 2σ is too wide to plan against: re-planning, not a longer prediction, handles
+    later encounters); replan s, how often the closed loop re-plans (a multiple of the
+    plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop; the
+    closed loop is relax's only); the relaxation's schedule (see
     `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
