@@ -133,6 +133,40 @@ def _agrees_with_scip(reference, forces, residual):
     assert agree >= 0.99 * feasible, (agree, feasible)
 
 
+def test_each_vehicle_alone_stays_separated_whatever_the_other_does():
+    """`choice._alone`: in the rounds each other vehicle is a box of half the separation
+    about the pair's midpoint on the last path. Read off that path, the two vehicles' faces
+    are opposite, so any positions outside the box on their faces are separated; a padded
+    vehicle's pairs count nowhere, and the pairs count at every step."""
+    p = crossing(0, n_vehicles=3)
+    cfg = dataclasses.replace(relax.config_for(p), moving_steps=4)
+    inst = relax.from_problem(p, n_vehicles=4)  # vehicle 3: padding
+    C, T, d, I = 4, cfg.horizon, cfg.dim, inst.moving_lo.shape[0]
+    rng = np.random.default_rng(0)
+    positions = jnp.asarray(rng.uniform(-200, 200, (C, T + 1, d)))
+    own_cfg, own = choice._alone(cfg, inst, positions)
+    faces = [choice.choice_of(own_cfg, jax.tree_util.tree_map(lambda a: a[c], own), positions[c : c + 1],
+                              jnp.zeros((1, T + 1, d)), jnp.array([T])).box_face[0, -(C - 1):] for c in range(C)]
+    half = float(inst.separation) / 2
+    for i in range(C):
+        others = [j for j in range(C) if j != i]
+        assert np.all(np.asarray(own.moving_until[i, I:]) == T) and own_cfg.moving_steps is None
+        np.testing.assert_array_equal(own.moving_active[i, I:], [i < 3 and j < 3 for j in others])
+        for slot, j in enumerate(others):
+            face_i = np.asarray(faces[i][slot])
+            face_j = np.asarray(faces[j][[k for k in range(C) if k != j].index(i)])
+            assert np.all(face_i // 2 == face_j // 2) and np.all(face_i % 2 != face_j % 2)
+            # new positions anywhere outside the box on the chosen faces
+            centre = np.asarray(positions[i] + positions[j])[1:] / 2
+            axis, up = face_i // 2, np.where(face_i % 2 == 1, 1.0, -1.0)
+            q_i = centre + rng.uniform(-300, 300, centre.shape)
+            q_j = centre + rng.uniform(-300, 300, centre.shape)
+            steps = np.arange(T)
+            q_i[steps, axis] = centre[steps, axis] + up * (half + rng.uniform(0, 50, T))
+            q_j[steps, axis] = centre[steps, axis] - up * (half + rng.uniform(0, 50, T))
+            assert np.all(np.max(np.abs(q_i - q_j), -1) >= 2 * half - 1e-9)
+
+
 def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     cfg = relax.config_for(crossing(0, n_vehicles=3))
     cfg = dataclasses.replace(cfg, dim=3, horizon=6, formation=True)

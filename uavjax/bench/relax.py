@@ -12,7 +12,9 @@ wall time of build + solve per instance. Ours, `--planner`:
   `verify.repair` (faces fixed, arrival free, in SCIP), and the repair's time (per plan,
   one at a time) is added to the batch's.
 Throughput: the N instances tiled to the batch (every copy planned anew), compiled first
-(compiling is not planning; the quality pass is the same compiled batch's first N).
+(compiling is not planning; the quality pass is the same compiled batch's first N), timed
+once before SCIP's run and once after it, the mean (this machine's speed drifts by a
+third over minutes: both sides are measured over the same stretch).
 Quality: each of the N plans checked exactly (`verify.check`); feasible_frac: the share
 that is feasible; median_gap: of those, the gap to the proven optimum.
 Last line: ratio=<ours plans/s ÷ SCIP plans/s> feasible_frac=… median_gap=… plans_per_s=…
@@ -54,6 +56,21 @@ def main(argv=None):
     instances = relax.stack([relax.from_problem(p) for p in problems])
     key = jax.random.key(0)
 
+    if args.planner == "choice":
+        run = lambda batch, k: choice.plan_batch(cfg, plan_cfg, batch, k)
+    else:
+        run = lambda batch, k: relax.relax_batch(cfg, batch, k)
+    reps = -(-args.batch // args.instances)
+    big = jax.tree_util.tree_map(lambda a: np.concatenate([a] * reps)[: args.batch], instances)
+    compiled = jax.jit(run).lower(big, key).compile()  # once: the quality pass is the batch's first copy
+
+    def planned_s(k):  # one timed batch
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(big, jax.random.key(k)))
+        return time.perf_counter() - t0
+
+    # ours timed before and after SCIP's run: this machine's speed drifts over minutes
+    planned = [planned_s(1)]
     scip_s, optima = 0.0, []
     for i, p in enumerate(problems):
         t = time.perf_counter()
@@ -64,13 +81,7 @@ def main(argv=None):
         optima.append(sol.objective)
         print(f"instance={i} optimum={sol.objective:.4f} scip_s={time.perf_counter() - t:.2f}", flush=True)
 
-    if args.planner == "choice":
-        run = lambda batch, k: choice.plan_batch(cfg, plan_cfg, batch, k)
-    else:
-        run = lambda batch, k: relax.relax_batch(cfg, batch, k)
-    reps = -(-args.batch // args.instances)
-    big = jax.tree_util.tree_map(lambda a: np.concatenate([a] * reps)[: args.batch], instances)
-    compiled = jax.jit(run).lower(big, key).compile()  # once: the quality pass is the batch's first copy
+    planned.append(planned_s(2))
     if args.batch >= args.instances:
         out = jax.tree_util.tree_map(lambda a: a[: args.instances], compiled(big, key))
     else:
@@ -93,9 +104,7 @@ def main(argv=None):
             gaps.append((float(exact.cost) - optima[i]) / optima[i])
         print(f"instance={i} feasible={ok} claimed={claimed} gap={f'{gaps[-1]:.4f}' if ok else '-'}", flush=True)
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(big, jax.random.key(1)))
-    elapsed = time.perf_counter() - t0 + repair_s * args.batch / args.instances  # relax: every plan repaired
+    elapsed = sum(planned) / len(planned) + repair_s * args.batch / args.instances  # relax: every plan repaired
     plans_per_s = args.batch / elapsed
     scip_per_s = args.instances / scip_s
     if args.planner == "choice":  # Newton steps per LP, on average: cold starts and warm rounds

@@ -16,15 +16,18 @@ sequential convex programming:
 2. `earlier_rounds` rounds the same, the goal window soft from one step before the
    arrival of the last round where that plan held (an exact penalty: where an earlier
    arrival is possible, the plan makes it, else it stays as early as it can get).
-Each round's LP differs from the one before only in some faces and the goal window, so
-after each start's first round (a cold interior point) a round starts from the last one's
-primal-dual point and takes `round_iterations` Newton steps (8, where a cold start takes 15);
-the last joint solves start from the picked plans (10 steps).
+Without a formation, each vehicle's LP of a round is solved alone: every other vehicle is
+a moving box of half the separation about the two vehicles' midpoint on the last path
+(`_alone`), so that a round is C LPs of T·d variables where one joint LP would factor a
+matrix of C·T·d (a formation's vehicles, which move as one, are solved as one LP).
+Each round's LP differs from the one before only in some faces, boxes and the goal
+window, so after each start's first round (a cold interior point, 10 Newton steps) a
+round starts from the last one's primal-dual point and takes `round_iterations` (7).
 Per vehicle, the plan that meets its own constraints exactly and arrives first wins; the
 vehicles' plans are put together, their choice read off again and solved as one LP with
-every constraint hard, at those arrivals and one step later. The cheaper plan that meets
-every constraint exactly (no margin) wins; an instance with none flies its least-violating
-plan, reported as infeasible.
+every constraint hard, at those arrivals, started from those plans (10 steps). Its plan
+is the answer, feasible when it meets every constraint exactly (no margin); an instance
+whose plan does not flies it, reported as infeasible.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ class ChoiceConfig:
     soft face or goal window; solver: the interior point of every LP, its `iterations` those
     of a cold start (each start's first round); round_iterations: the Newton steps of every
     later round, warm-started from the round before; hard_iterations: those of the last
-    joint solves, started from the picked plans' positions (the duals cold).
+    joint solve, started from the picked plans' positions (the duals cold).
     """
 
     starts: int = 3
@@ -59,16 +62,16 @@ class ChoiceConfig:
     earlier_rounds: int = 3
     pull: float = 1.0
     soft: float = 100.0
-    solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=15))
-    round_iterations: int = 8
+    solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=10))
+    round_iterations: int = 7
     hard_iterations: int = 10
 
     @property
     def newton_steps(self) -> int:
         """Newton steps per instance: each start's cold round and warm later rounds, then
-        the two joint solves."""
+        the joint solve."""
         rounds = self.approach_rounds + self.earlier_rounds
-        return self.starts * (self.solver.iterations + (rounds - 1) * self.round_iterations) + 2 * self.hard_iterations
+        return self.starts * (self.solver.iterations + (rounds - 1) * self.round_iterations) + self.hard_iterations
 
     def __post_init__(self):
         def bad(name, reason):
@@ -96,7 +99,7 @@ class Chosen:
     `Relaxed`); feasible: () bool, whether it meets every constraint exactly (violation 0);
     choice: the discrete choice it was solved for; candidates: () int, how many LPs were
     solved for it; feasible_candidates: () int, how many of their plans held (every
-    vehicle's own constraints in the soft rounds, every constraint in the last solves)."""
+    vehicle's own constraints in the soft rounds, every constraint in the last solve)."""
 
     plan: Relaxed
     feasible: jax.Array
@@ -121,19 +124,58 @@ def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities
                         jnp.asarray(arrival, jnp.int32), speed_face.astype(jnp.int32))
 
 
+def _alone(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> tuple[RelaxConfig, Instance]:
+    """Each vehicle's own instance (leading axis C, one vehicle each) for a round of
+    per-vehicle LPs, and their config. Each other vehicle becomes a moving box of
+    half-size separation/2 about the midpoint of the two vehicles' positions (C, T+1, d) on
+    the last path: the pair outside it on opposite faces (as `choice_of` reads them off that
+    path) is separated whatever each does, so the vehicles' LPs need not be solved as one
+    (C Cholesky factorisations of T·d where the joint LP has one of C·T·d)."""
+    C, T = inst.start.shape[0], cfg.horizon
+    others = jnp.asarray([[j for j in range(C) if j != c] for c in range(C)], jnp.int32).reshape(C, C - 1)
+    centre = (positions[:, None] + positions[others]) / 2  # (C, C-1, T+1, d)
+    half = inst.separation / 2
+    K = T if cfg.moving_steps is None else cfg.moving_steps  # the intruders' boxes count to K, the pairs' to T
+    shared = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (C,) + a.shape), inst)
+    alone = dataclasses.replace(
+        shared, start=inst.start[:, None], goal=inst.goal[:, None], active=inst.active[:, None],
+        moving_lo=jnp.concatenate([shared.moving_lo, centre - half], 1),
+        moving_hi=jnp.concatenate([shared.moving_hi, centre + half], 1),
+        moving_until=jnp.concatenate([jnp.minimum(shared.moving_until, K), jnp.full((C, C - 1), T)], 1),
+        moving_active=jnp.concatenate([shared.moving_active, inst.active[:, None] & inst.active[others]], 1),
+        formation=jnp.zeros((C, 1, cfg.dim), inst.formation.dtype))
+    return dataclasses.replace(cfg, moving_steps=None, formation=False), alone
+
+
 def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: jax.Array):
     """The soft rounds from paths of states (N, C, T+1, 2d), every round's plans: states
     (M, C, T+1, 2d), controls (M, C, T, d), each vehicle's excess over its own constraints
-    (M, C; <= 0: it holds exactly) and its arrival step (M, C)."""
+    (M, C; <= 0: it holds exactly) and its arrival step (M, C). Without a formation each
+    vehicle's LP is solved alone (`_alone`); a formation's vehicles are solved as one LP."""
     d, T = cfg.dim, cfg.horizon
-    read = jax.vmap(lambda s, a: choice_of(cfg, inst, s[..., :d], s[..., d:], a))
     later = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
-    cold = jax.vmap(lambda c, _: interior.iterate(cfg, choice_cfg.solver, inst, c, choice_cfg.pull, choice_cfg.soft))
-    warm = jax.vmap(lambda c, w: interior.iterate(cfg, later, inst, c, choice_cfg.pull, choice_cfg.soft, w))
+
+    def joint(solver, states, target, warm):
+        c = choice_of(cfg, inst, states[..., :d], states[..., d:], target)
+        return interior.iterate(cfg, solver, inst, c, choice_cfg.pull, choice_cfg.soft, warm)
+
+    def alone(solver, states, target, warm):
+        own_cfg, own = _alone(cfg, inst, states[..., :d])
+
+        def one(i, s, a, w):
+            c = choice_of(own_cfg, i, s[None, :, :d], s[None, :, d:], a[None])
+            return interior.iterate(own_cfg, solver, i, c, choice_cfg.pull, choice_cfg.soft, w)
+
+        forces, it = jax.vmap(one)(own, states, target, warm)
+        return forces[:, 0], it
+
+    lp = joint if cfg.formation else alone
+    cold = jax.vmap(partial(lp, choice_cfg.solver))
+    warm = jax.vmap(partial(lp, later))
 
     def round_(solve, carry, k):
         states, target, it = carry
-        forces, it = solve(read(states, target), it)
+        forces, it = solve(states, target, it)
         plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(forces)
         own = jax.vmap(lambda r: violations(cfg, inst, r.states, r.controls)[0])(plans)
         arrival = jnp.where(plans.arrival_step < 0, T, plans.arrival_step)
@@ -162,18 +204,14 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e4 + own) + arrival + inst.fuel_weight * fuel, 0)  # (C,)
     vehicles = jnp.arange(C)
     states, arrival = states[pick, vehicles], arrival[pick, vehicles]
-    # all together, every constraint hard: at those arrivals, and one step later (room for the margin)
-    choices = jax.vmap(lambda late: choice_of(cfg, inst, states[..., :d], states[..., d:],
-                                              jnp.minimum(arrival + late, T)))(jnp.arange(2))
+    # all together, every constraint hard, at those arrivals
+    chosen = choice_of(cfg, inst, states[..., :d], states[..., d:], arrival)
     primal = (states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1)
     hard = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.hard_iterations)
-    joint = jax.vmap(lambda c: plan_of(cfg, inst, interior.iterate(cfg, hard, inst, c, primal=primal)[0]))(choices)
+    joint = plan_of(cfg, inst, interior.iterate(cfg, hard, inst, chosen, primal=primal)[0])
     ok = joint.violation <= 0.0
-    best = jnp.argmin(jnp.where(ok, joint.cost, 1e9 + joint.violation))
-    take = lambda tree: jax.tree_util.tree_map(lambda a: a[best], tree)
-    held = jnp.sum(jnp.all(own <= 0, -1)) + jnp.sum(ok)
-    return Chosen(take(joint), ok[best], take(choices), jnp.asarray(own.shape[0] + ok.size, jnp.int32),
-                  held.astype(jnp.int32))
+    held = jnp.sum(jnp.all(own <= 0, -1)) + ok
+    return Chosen(joint, ok, chosen, jnp.asarray(own.shape[0] + 1, jnp.int32), held.astype(jnp.int32))
 
 
 @partial(jax.jit, static_argnames=("cfg", "choice_cfg", "chunk"))

@@ -377,9 +377,11 @@ def _relaxed(cfg: HorizonConfig, problems: list, seed: int, warmed: set) -> list
     padded = [_extend(p, horizon) for p in problems]
     counts = (max(len(p.vehicles) for p in padded), max(1, max(len(p.static_boxes) + len(p.popups) for p in padded)),
               max(1, max(len(p.moving_boxes) for p in padded)))
-    rcfg = relax.config_for(padded[0], iterations=cfg.relax_iterations, restarts=cfg.relax_restarts)
+    tuning = dict(iterations=cfg.relax_iterations, restarts=cfg.relax_restarts,
+                  formation=any(p.formation is not None for p in padded))
+    rcfg = relax.config_for(padded[0], **tuning)
     for i, p in enumerate(padded[1:], 1):
-        if relax.config_for(p, iterations=cfg.relax_iterations, restarts=cfg.relax_restarts) != rcfg:
+        if relax.config_for(p, **tuning) != rcfg:
             raise ValueError(f"fly_missions: mission {i} has another vehicle type or dt; batch missions alike")
     instances = [relax.from_problem(p, *counts) for p in padded]
     size = 1 << (len(instances) - 1).bit_length()

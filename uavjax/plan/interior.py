@@ -117,13 +117,13 @@ def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int) -> tuple[tuple[slice
 
 class Iterate(NamedTuple):
     """A primal-dual point of ONE instance's LP: x (n,) the variables; t (W,) the epigraphs
-    of the weighted rows; slack, dual: per inequality group (`_groups`) s >= 0 and z >= 0
-    on its rows."""
+    of the weighted rows; slack, dual: (K,) s >= 0 and z >= 0 on every inequality slot (the
+    groups of `_groups`, one after the other)."""
 
     x: jax.Array
     t: jax.Array
-    slack: list
-    dual: list
+    slack: jax.Array
+    dual: jax.Array
 
 
 def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
@@ -176,35 +176,44 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         far = far.at[position_rows].set(limits[2][1] * scale[position_rows])
     quadratic = jnp.zeros(m, dtype).at[control].set(solver.elastic / scale[control] ** 2)
 
+    # every inequality slot in one vector (K,), group after group: σ r[rows] + τ t <= h,
+    # so that each step's elementwise work is one pass, not one per group
     groups = _groups(cfg, layout, m)
     epigraph = groups[2][0]
     weight, near, far = weight[epigraph], near[epigraph], far[epigraph]
     absolute = weight > 0
-    h = [hi[groups[0][0]], -lo[groups[1][0]], far, -near, jnp.zeros_like(weight)]
-    on = [jnp.isfinite(h[0]), jnp.isfinite(h[1]), absolute & jnp.isfinite(far), absolute & jnp.isfinite(near),
-          absolute]
-    h = [jnp.where(o, v, 0.0) for o, v in zip(on, h)]
-    count = jnp.maximum(sum(jnp.sum(o) for o in on), 1)
-    spread = lambda values: sum(jnp.zeros(m, dtype).at[rows].add(v) for (rows, _, _), v in zip(groups, values))
-    mask = lambda values: [jnp.where(o, v, 0.0) for o, v in zip(on, values)]
-    total = lambda values: sum(jnp.sum(v) for v in mask(values))
-    # σ r + τ t of each group (τ t only on the epigraph's rows)
-    lhs = lambda r, t: [sign * r[rows] + (tau * t if tau else 0.0) for rows, sign, tau in groups]
+    sizes = [len(range(m)[rows]) for rows, _, _ in groups]
+    cut = np.cumsum([0] + sizes)
+    part = lambda v, g: v[cut[g] : cut[g + 1]]
+    sigma = np.concatenate([np.full(k, sign) for k, (_, sign, _) in zip(sizes, groups)])
+    tau_groups = [g for g, (_, _, tau) in enumerate(groups) if tau]  # the epigraphs', τ = -1
+    h = jnp.concatenate([hi[groups[0][0]], -lo[groups[1][0]], far, -near, jnp.zeros_like(weight)])
+    on = jnp.concatenate([jnp.isfinite(hi[groups[0][0]]), jnp.isfinite(lo[groups[1][0]]), absolute & jnp.isfinite(far),
+                          absolute & jnp.isfinite(near), absolute])
+    h = jnp.where(on, h, 0.0)
+    count = jnp.maximum(jnp.sum(on), 1)
+    mask = lambda v: jnp.where(on, v, 0.0)
+    lhs = lambda r, t: jnp.concatenate([sign * r[rows] + (tau * t if tau else 0.0) for rows, sign, tau in groups])
+    # slot values summed into the rows (with σ: Gᵀ v), and into the epigraphs (the sum
+    # over their groups; with their τ = -1 it is -Hᵀ v)
+    spread = lambda v, signs=sigma: sum(jnp.zeros(m, dtype).at[rows].add(part(signs * v, g))
+                                        for g, (rows, sign, _) in enumerate(groups) if sign)
+    on_t = lambda v: sum(part(v, g) for g in tau_groups)
 
     def residuals(x, t, s, z):
         r = forward(x)
-        primal = mask([a_ + s_ - h_ for a_, s_, h_ in zip(lhs(r, t), s, h)])
-        dual_x = solver.regularization * x + backward(quadratic * r + spread([sign * z_ for (_, sign, _), z_
-                                                                               in zip(groups, z)]))
-        dual_t = jnp.where(absolute, weight - z[2] - z[3] - z[4], 0.0)
+        primal = mask(lhs(r, t) + s - h)
+        dual_x = solver.regularization * x + backward(quadratic * r + spread(z))
+        dual_t = jnp.where(absolute, weight - on_t(z), 0.0)
         return primal, dual_x, dual_t
 
     def newton(state, _):
         x, t, s, z = state
         primal, dual_x, dual_t = residuals(x, t, s, z)
-        w = mask([z_ / s_ for s_, z_ in zip(s, z)])
-        d_xt, d_t = w[3] - w[2], jnp.where(absolute, w[2] + w[3] + w[4], 1.0)
-        rows = spread(w[:2] + [w[2] + w[3] - jnp.where(absolute, d_xt**2 / d_t, 0.0)]) + quadratic
+        w = mask(z / s)
+        d_xt, d_t = part(w, 3) - part(w, 2), jnp.where(absolute, on_t(w), 1.0)
+        rows = spread(w, np.abs(sigma)) - jnp.zeros(m, dtype).at[epigraph].add(
+            jnp.where(absolute, d_xt**2 / d_t, 0.0)) + quadratic
         gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2)) + jnp.diag(
             rows[m - n :] + solver.regularization)
         # a pivot floor of eps × the largest pivot: in float32 the matrix's condition near
@@ -215,53 +224,46 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         factor = jax.scipy.linalg.cho_factor(gram_ + pivot * jnp.eye(n, dtype=dtype), lower=True)
 
         def direction(complementarity):
-            rho = mask([w_ * p_ - c_ / s_ for w_, p_, c_, s_ in zip(w, primal, complementarity, s)])
-            b_t = jnp.where(absolute, -dual_t + rho[2] + rho[3] + rho[4], 0.0)
+            rho = mask(w * primal - complementarity / s)
+            b_t = jnp.where(absolute, -dual_t + on_t(rho), 0.0)
             # the epigraphs eliminated: t's row folds d_xt b_t / d_t into the rows' side
-            folded = [rho[0], rho[1], rho[2] + jnp.where(absolute, d_xt * b_t / d_t, 0.0), rho[3], rho[4]]
-            dx = jax.scipy.linalg.cho_solve(factor, -dual_x - backward(spread(
-                [sign * v for (_, sign, _), v in zip(groups, folded)])))
+            folded = rho + jnp.zeros_like(rho).at[cut[2] : cut[3]].set(jnp.where(absolute, d_xt * b_t / d_t, 0.0))
+            dx = jax.scipy.linalg.cho_solve(factor, -dual_x - backward(spread(folded)))
             dr = forward(dx)
             dt = jnp.where(absolute, (b_t - d_xt * dr[epigraph]) / d_t, 0.0)
-            dz = mask([w_ * (a_ + p_) - c_ / s_
-                       for a_, w_, p_, c_, s_ in zip(lhs(dr, dt), w, primal, complementarity, s)])
-            ds = mask([-(c_ + s_ * dz_) / jnp.where(o, z_, 1.0)
-                       for c_, s_, dz_, z_, o in zip(complementarity, s, dz, z, on)])
+            dz = mask(w * (lhs(dr, dt) + primal) - complementarity / s)
+            ds = mask(-(complementarity + s * dz) / jnp.where(on, z, 1.0))
             return dx, dt, ds, dz
 
         def longest(ds, dz):  # the largest step <= 1 that keeps s and z >= 0
             ratio = lambda v, dv: jnp.min(jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf))
-            return jnp.min(jnp.stack([1.0] + [jnp.minimum(ratio(s_, ds_), ratio(z_, dz_))
-                                              for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))
+            return jnp.minimum(1.0, jnp.minimum(ratio(s, ds), ratio(z, dz)))
 
-        mu = jnp.maximum(total([s_ * z_ for s_, z_ in zip(s, z)]) / count, jnp.finfo(dtype).tiny)
-        _, _, ds, dz = direction(mask([s_ * z_ for s_, z_ in zip(s, z)]))  # predictor: the affine step
+        mu = jnp.maximum(jnp.sum(mask(s * z)) / count, jnp.finfo(dtype).tiny)
+        _, _, ds, dz = direction(mask(s * z))  # predictor: the affine step
         a = longest(ds, dz)
-        mu_affine = total([(s_ + a * ds_) * (z_ + a * dz_) for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]) / count
+        mu_affine = jnp.sum(mask((s + a * ds) * (z + a * dz))) / count
         centring = (mu_affine / mu) ** 3
-        dx, dt, ds, dz = direction(mask([s_ * z_ + ds_ * dz_ - centring * mu
-                                         for s_, ds_, z_, dz_ in zip(s, ds, z, dz)]))  # corrector
+        dx, dt, ds, dz = direction(mask(s * z + ds * dz - centring * mu))  # corrector
         a = 0.99 * longest(ds, dz)
-        new = Iterate(x + a * dx, t + a * dt, [jnp.where(o, s_ + a * ds_, 1.0) for o, s_, ds_ in zip(on, s, ds)],
-                      [jnp.where(o, z_ + a * dz_, 0.0) for o, z_, dz_ in zip(on, z, dz)])
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(new)]))
+        new = Iterate(x + a * dx, t + a * dt, jnp.where(on, s + a * ds, 1.0), jnp.where(on, z + a * dz, 0.0))
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in new]))
         # an infeasible choice drives the iterate off to infinity: keep the last finite one
         return jax.tree_util.tree_map(lambda a_, b_: jnp.where(finite, a_, b_), new, state), None
 
-    outside = lambda r: jnp.maximum(jnp.where(on[2], r - far, 0.0), jnp.where(on[3], near - r, 0.0))
+    outside = lambda r: jnp.maximum(jnp.where(part(on, 2), r - far, 0.0), jnp.where(part(on, 3), near - r, 0.0))
     t0 = jnp.where(absolute, outside(0.0) + 1.0, 0.0)
-    s0 = [jnp.where(o, jnp.maximum(h_ - a_, 1.0), 1.0) for o, h_, a_ in zip(on, h, lhs(jnp.zeros(m, dtype), t0))]
+    s0 = jnp.where(on, jnp.maximum(h - lhs(jnp.zeros(m, dtype), t0), 1.0), 1.0)
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
-    share = weight / jnp.maximum(on[2].astype(dtype) + on[3] + on[4], 1)
-    z0 = mask([jnp.ones_like(h[0]), jnp.ones_like(h[1]), share, share, share])
+    share = weight / jnp.maximum(on_t(on.astype(dtype)), 1)
+    z0 = mask(jnp.concatenate([jnp.ones(cut[2], dtype), share, share, share]))
     state = Iterate(x0, t0, s0, z0)
     if primal is not None:
-        warm = Iterate(primal, jnp.zeros_like(t0), s0, [jnp.zeros_like(z_) for z_ in z0])
+        warm = Iterate(primal, jnp.zeros_like(t0), s0, jnp.zeros_like(z0))
     if warm is not None:
         floor, r = solver.warm_floor, forward(warm.x)
         t = jnp.where(absolute, jnp.maximum(warm.t, outside(r[epigraph]) + floor), 0.0)
-        state = Iterate(warm.x, t,
-                        [jnp.where(o, jnp.maximum(h_ - a_, floor), 1.0) for o, h_, a_ in zip(on, h, lhs(r, t))],
-                        [jnp.where(o, jnp.maximum(z_, floor * z0_), 0.0) for o, z_, z0_ in zip(on, warm.dual, z0)])
+        state = Iterate(warm.x, t, jnp.where(on, jnp.maximum(h - lhs(r, t), floor), 1.0),
+                        jnp.where(on, jnp.maximum(warm.dual, floor * z0), 0.0))
     state = jax.lax.scan(newton, state, None, length=solver.iterations)[0]
     return jnp.einsum("ts,csk->ctk", jnp.asarray(layout.force, dtype), state.x.reshape(C, T, d)), state

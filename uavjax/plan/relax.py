@@ -171,7 +171,8 @@ class Relaxed:
 
 
 def config_for(problem: verify.Problem, **kw) -> RelaxConfig:
-    """A RelaxConfig matching a Problem (its vehicles must share their limits)."""
+    """A RelaxConfig matching a Problem (its vehicles must share their limits; `formation`
+    whether it holds one, unless given)."""
     v = problem.vehicles[0]
     fields = ("mass", "damping", "v_min", "v_max", "vz_min", "vz_max", "f_max", "fz_min", "fz_max", "n_faces",
               "goal_tolerance")
@@ -181,6 +182,7 @@ def config_for(problem: verify.Problem, **kw) -> RelaxConfig:
                 raise ValueError(f"relax: vehicles[{i}].{name} differs from vehicles[0]'s; the relaxation "
                                  "needs one vehicle type")
     limits = VehicleLimits(**{name: getattr(v, name) for name in fields})
+    kw.setdefault("formation", problem.formation is not None)
     return RelaxConfig(dim=problem.dim, dt=problem.dt, horizon=problem.horizon, vehicle=limits, **kw)
 
 
