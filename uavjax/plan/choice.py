@@ -38,6 +38,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..sim.dynamics import hgon_normals
 from . import fixed, interior
@@ -132,7 +133,7 @@ def _alone(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> tuple[Rela
     path) is separated whatever each does, so the vehicles' LPs need not be solved as one
     (C Cholesky factorisations of T·d where the joint LP has one of C·T·d)."""
     C, T = inst.start.shape[0], cfg.horizon
-    others = jnp.asarray([[j for j in range(C) if j != c] for c in range(C)], jnp.int32).reshape(C, C - 1)
+    others = np.array([[j for j in range(C) if j != c] for c in range(C)], int).reshape(C, C - 1)  # static
     centre = (positions[:, None] + positions[others]) / 2  # (C, C-1, T+1, d)
     half = inst.separation / 2
     K = T if cfg.moving_steps is None else cfg.moving_steps  # the intruders' boxes count to K, the pairs' to T

@@ -212,8 +212,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         primal, dual_x, dual_t = residuals(x, t, s, z)
         w = mask(z / s)
         d_xt, d_t = part(w, 3) - part(w, 2), jnp.where(absolute, on_t(w), 1.0)
-        rows = spread(w, np.abs(sigma)) - jnp.zeros(m, dtype).at[epigraph].add(
-            jnp.where(absolute, d_xt**2 / d_t, 0.0)) + quadratic
+        rows = spread(w, np.abs(sigma)).at[epigraph].add(-jnp.where(absolute, d_xt**2 / d_t, 0.0)) + quadratic
         gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2)) + jnp.diag(
             rows[m - n :] + solver.regularization)
         # a pivot floor of eps × the largest pivot: in float32 the matrix's condition near
@@ -227,7 +226,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
             rho = mask(w * primal - complementarity / s)
             b_t = jnp.where(absolute, -dual_t + on_t(rho), 0.0)
             # the epigraphs eliminated: t's row folds d_xt b_t / d_t into the rows' side
-            folded = rho + jnp.zeros_like(rho).at[cut[2] : cut[3]].set(jnp.where(absolute, d_xt * b_t / d_t, 0.0))
+            folded = rho.at[cut[2] : cut[3]].add(jnp.where(absolute, d_xt * b_t / d_t, 0.0))
             dx = jax.scipy.linalg.cho_solve(factor, -dual_x - backward(spread(folded)))
             dr = forward(dx)
             dt = jnp.where(absolute, (b_t - d_xt * dr[epigraph]) / d_t, 0.0)
