@@ -171,21 +171,23 @@ def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     cfg = relax.config_for(crossing(0, n_vehicles=3))
     cfg = dataclasses.replace(cfg, dim=3, horizon=6, formation=True)
     x = np.random.default_rng(1).normal(size=(3, 6, 3))
-    rows = fixed.rows(cfg, jnp.asarray(x))
+    normals = verify.kinematics.hgon(cfg.vehicle.n_faces)
+    slowest = normals[np.random.default_rng(3).integers(0, cfg.vehicle.n_faces, (3, 6))]
+    rows = fixed.rows(cfg, jnp.asarray(x), jnp.asarray(slowest))
     _, g = relax._response(cfg)
     f = np.einsum("ts,csk->ctk", np.linalg.inv(g[1:, :, 0]), x)  # x: the forced positions
     v = np.einsum("ts,csk->ctk", g[1:, :, 1], f)
-    normals = verify.kinematics.hgon(cfg.vehicle.n_faces)
     np.testing.assert_allclose(rows["control"], f, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["speed"], v[..., :2] @ normals.T, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rows["min_speed"], np.sum(v[..., :2] * slowest, -1), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["climb"], v[..., 2], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["separation"], x[[0, 0, 1]] - x[[1, 2, 2]], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(rows["formation"][1:], x[1:] - x[:1], rtol=1e-9, atol=1e-9)
-    layout, dense = fixed.layout(cfg, 3), fixed._dense(cfg, 3)
+    layout, dense = fixed.layout(cfg, 3), fixed._dense(cfg, 3, slowest)
     assert np.allclose(np.linalg.norm(dense * layout.scale[:, None], axis=1)[np.any(dense, 1)], 1.0)
     # the interior point's Newton matrix from the rows' structure: Aᵀ diag(w) A of the dense A
     w = np.random.default_rng(2).random(dense.shape[0])
-    newton = interior.gram(cfg, 3, interior._blocks(layout, jnp.asarray(w)))
+    newton = interior.gram(cfg, 3, interior._blocks(layout, jnp.asarray(w)), jnp.asarray(slowest))
     np.testing.assert_allclose(newton, dense.T @ (w[:, None] * dense), rtol=1e-10, atol=1e-8)
 
 
@@ -253,6 +255,8 @@ def test_bad_settings_name_the_field():
         interior.InteriorConfig(iterations=0)
     with pytest.raises(ValueError, match="choice.starts"):
         choice.ChoiceConfig(starts=0)
+    with pytest.raises(ValueError, match=r"choice.keep: must be in \[1, starts = 2\]"):
+        choice.ChoiceConfig(starts=2, keep=3)
     with pytest.raises(ValueError, match="choice.soft"):
         choice.ChoiceConfig(pull=10.0, soft=50.0)
     with pytest.raises(ValueError, match="choice.round_iterations"):

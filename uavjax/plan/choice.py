@@ -13,9 +13,14 @@ sequential convex programming:
    `pull` × Σ_t |p_t - g|₁ drawing the plan to its goal as early as it can. The plan meets
    the faces read off it (they have the most room), so each round's plan is feasible for
    the next round's faces: the rounds slide the path out of the boxes and forward in time.
-2. `earlier_rounds` rounds the same, the goal window soft from one step before the
-   arrival of the last round where that plan held (an exact penalty: where an earlier
-   arrival is possible, the plan makes it, else it stays as early as it can get).
+2. `earlier_rounds` rounds the same, from each vehicle's `keep` best paths of the
+   approach only (held first, then the earliest arrival, then the least fuel: `rank`),
+   the goal window soft from one step before the arrival of the last round where that
+   plan held (an exact penalty: where an earlier arrival is possible, the plan makes it,
+   else it stays as early as it can get). More starts find more ways round the boxes;
+   the earlier rounds only pull a way found earlier in time, so one way each does about
+   as well (4 starts keeping 1: 99 Newton steps an instance, where 3 keeping 3 take 124:
+   docs/models.md).
 Without a formation, each vehicle's LP of a round is solved alone: every other vehicle is
 a moving box of half the separation about the two vehicles' midpoint on the last path
 (`_alone`), so that a round is C LPs of T·d variables where one joint LP would factor a
@@ -49,7 +54,8 @@ from .relax import Instance, Relaxed, RelaxConfig, _faces, _force, _pairs, initi
 class ChoiceConfig:
     """Static settings of the planner.
 
-    starts: paths to start from per vehicle (`relax.initial`'s restarts); approach_rounds,
+    starts: paths to start from per vehicle (`relax.initial`'s restarts); keep: how many
+    of them each vehicle takes on from the approach to the earlier rounds; approach_rounds,
     earlier_rounds: the soft rounds (see the module docstring); pull 1/m: the weight of
     Σ_t |p_t - g|₁ against the fuel (1/N); soft 1/m: the weight of the distance outside a
     soft face or goal window; solver: the interior point of every LP, its `iterations` those
@@ -58,7 +64,8 @@ class ChoiceConfig:
     joint solve, started from the picked plans' positions (the duals cold).
     """
 
-    starts: int = 3
+    starts: int = 4
+    keep: int = 1
     approach_rounds: int = 2
     earlier_rounds: int = 3
     pull: float = 1.0
@@ -69,10 +76,10 @@ class ChoiceConfig:
 
     @property
     def newton_steps(self) -> int:
-        """Newton steps per instance: each start's cold round and warm later rounds, then
-        the joint solve."""
-        rounds = self.approach_rounds + self.earlier_rounds
-        return self.starts * (self.solver.iterations + (rounds - 1) * self.round_iterations) + self.hard_iterations
+        """Newton steps per instance: each start's cold round and warm approach rounds, the
+        kept paths' earlier rounds, then the joint solve."""
+        approach = self.starts * (self.solver.iterations + (self.approach_rounds - 1) * self.round_iterations)
+        return approach + self.keep * self.earlier_rounds * self.round_iterations + self.hard_iterations
 
     def __post_init__(self):
         def bad(name, reason):
@@ -80,6 +87,8 @@ class ChoiceConfig:
 
         if self.starts < 1:
             bad("starts", "must be >= 1")
+        if not 1 <= self.keep <= self.starts:
+            bad("keep", f"must be in [1, starts = {self.starts}]")
         if self.approach_rounds < 1:
             bad("approach_rounds", "must be >= 1")
         for name in ("round_iterations", "hard_iterations"):
@@ -185,12 +194,28 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
         target = jnp.where(k >= choice_cfg.approach_rounds - 1, earlier, target).astype(jnp.int32)
         return (plans.states, target, it), (plans.states, plans.controls, own, arrival)
 
-    rounds = choice_cfg.approach_rounds + choice_cfg.earlier_rounds
-    target = jnp.full(states.shape[:2], T, jnp.int32)
-    carry, out0 = round_(cold, (states, target, None), 0)
-    out = jax.lax.scan(partial(round_, warm), carry, jnp.arange(1, rounds))[1]
-    out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), out0, out)
-    return jax.tree_util.tree_map(lambda a: a.reshape(-1, *a.shape[2:]), out)
+    carry, first = round_(cold, (states, jnp.full(states.shape[:2], T, jnp.int32), None), 0)
+    carry, approach = jax.lax.scan(partial(round_, warm), carry, jnp.arange(1, choice_cfg.approach_rounds))
+    outs = [jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, approach)]
+    if choice_cfg.earlier_rounds:
+        # the earlier rounds go on from the `keep` best paths of the approach, each vehicle's
+        # own (a formation's: the best for all)
+        score = rank(inst, *jax.tree_util.tree_map(lambda a: a[-1], outs[0])[1:])  # (N, C)
+        if cfg.formation:
+            carry = jax.tree_util.tree_map(lambda a: a[jnp.argsort(jnp.sum(score, 1))[: choice_cfg.keep]], carry)
+        else:
+            best = jnp.argsort(score, 0)[: choice_cfg.keep]  # (keep, C)
+            carry = jax.tree_util.tree_map(lambda a: a[best, jnp.arange(score.shape[1])], carry)
+        rounds = jnp.arange(choice_cfg.approach_rounds, choice_cfg.approach_rounds + choice_cfg.earlier_rounds)
+        outs.append(jax.lax.scan(partial(round_, warm), carry, rounds)[1])
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate([x.reshape(-1, *x.shape[2:]) for x in a]), *outs)
+
+
+def rank(inst: Instance, controls: jax.Array, own: jax.Array, arrival: jax.Array) -> jax.Array:
+    """Per path and vehicle (M, C), lower is better: held first, then the earliest arrival,
+    then the least fuel (the MILP's cost)."""
+    fuel = jnp.sum(jnp.abs(controls), (-2, -1))
+    return jnp.where(own <= 0, 0.0, 1e4 + own) + arrival + inst.fuel_weight * fuel
 
 
 def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Chosen:
@@ -200,9 +225,7 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     short = dataclasses.replace(cfg, restarts=choice_cfg.starts)
     paths = jax.vmap(lambda w: plan_of(cfg, inst, _force(cfg, w)).states)(initial(short, inst, key))  # (N, C, T+1, 2d)
     states, controls, own, arrival = _rounds(cfg, choice_cfg, inst, paths)
-    # per vehicle: held first, then the earliest arrival, then the least fuel (the MILP's cost)
-    fuel = jnp.sum(jnp.abs(controls), (-2, -1))
-    pick = jnp.argmin(jnp.where(own <= 0, 0.0, 1e4 + own) + arrival + inst.fuel_weight * fuel, 0)  # (C,)
+    pick = jnp.argmin(rank(inst, controls, own, arrival), 0)  # (C,) per vehicle
     vehicles = jnp.arange(C)
     states, arrival = states[pick, vehicles], arrival[pick, vehicles]
     # all together, every constraint hard, at those arrivals

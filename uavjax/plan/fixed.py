@@ -76,15 +76,19 @@ def _time_maps(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
     return force, g[1:, :, 1] @ force
 
 
-def rows(cfg: RelaxConfig, x: jax.Array) -> dict:
+def rows(cfg: RelaxConfig, x: jax.Array, slowest: jax.Array) -> dict:
     """The LP's rows (unscaled) of the variables x (C, T, d), block by block: a fixed
-    linear map (the same for every instance and choice of the shape)."""
+    linear map (the same for every instance and choice of the shape) but for the minimum
+    speed's, one row a step: the velocity along the normal slowest (C, T, 2) the choice
+    picks (`slowest`), where a lower bound on each of the H rows of the speed limit would
+    leave H - 1 of them unused."""
     d, C = cfg.dim, x.shape[0]
     force_map, velocity_map = (jnp.asarray(m, x.dtype) for m in _time_maps(cfg))
     normals = jnp.asarray(hgon(cfg.vehicle.n_faces), x.dtype)
     f = jnp.einsum("ts,csk->ctk", force_map, x)
     v = jnp.einsum("ts,csk->ctk", velocity_map, x)
-    out = {"position": x, "speed": v[..., :2] @ normals.T, "force": f[..., :2] @ normals.T, "control": f}
+    out = {"position": x, "speed": v[..., :2] @ normals.T, "min_speed": jnp.sum(v[..., :2] * slowest, -1),
+           "force": f[..., :2] @ normals.T, "control": f}
     if d == 3:
         out["climb"] = v[..., 2]
     i, j = _pairs(C)
@@ -100,16 +104,25 @@ def _flat(cfg: RelaxConfig, blocks: dict) -> jax.Array:
 
 def _order(cfg: RelaxConfig) -> tuple[str, ...]:
     """The blocks in row order, grouped by which bounds they can have (`interior` takes each
-    group as one slice): an upper bound only (force), both (speed ... position; control in
-    3-D), none (control in 2-D: only the fuel's cost)."""
-    return ("force", "speed") + (("climb",) if cfg.dim == 3 else ()) + ("separation",) + (
+    group as one slice): an upper bound only (force, speed), both (min_speed ... position;
+    control in 3-D), none (control in 2-D: only the fuel's cost)."""
+    return ("force", "speed", "min_speed") + (("climb",) if cfg.dim == 3 else ()) + ("separation",) + (
         ("formation",) if cfg.formation else ()) + ("position", "control")
 
 
-def _dense(cfg: RelaxConfig, C: int) -> np.ndarray:
+def slowest(cfg: RelaxConfig, choice: Choice) -> jax.Array:
+    """(C, T, 2) the H-gon normal of each step's minimum-speed face."""
+    return jnp.asarray(hgon(cfg.vehicle.n_faces))[choice.speed_face]
+
+
+def _dense(cfg: RelaxConfig, C: int, slowest=None) -> np.ndarray:
+    """The rows (m, n) as a matrix, for the minimum-speed normals slowest (C, T, 2) (by
+    default the first face's: every normal has unit length, so the rows' norms are these)."""
     n = C * cfg.horizon * cfg.dim
+    if slowest is None:
+        slowest = np.broadcast_to(hgon(cfg.vehicle.n_faces)[0], (C, cfg.horizon, 2))
     with jax.ensure_compile_time_eval():
-        return np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim))))(
+        return np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim), slowest)))(
             jnp.zeros(n, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)), np.float64)
 
 
@@ -117,7 +130,8 @@ def _dense(cfg: RelaxConfig, C: int) -> np.ndarray:
 def layout(cfg: RelaxConfig, C: int) -> Layout:
     """The LP's rows for C vehicles of `cfg`'s shape: scale, force map, blocks (numpy, built once)."""
     with jax.ensure_compile_time_eval():
-        shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim))).items()}
+        shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim)),
+                                               jnp.zeros((C, cfg.horizon, 2))).items()}
     norm = np.linalg.norm(_dense(cfg, C), axis=1)
     scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
     blocks, start = {}, 0
@@ -180,10 +194,10 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
     # speeds along the H-gon normals; the minimum speed on the chosen face before arrival
     normals = hgon_normals(lim.n_faces)
     along = free_v[..., :2] @ normals.T  # (C, T, H)
-    before = (steps[None] < choice.arrival[:, None])[..., None]
-    slow = before & (choice.speed_face[..., None] == jnp.arange(lim.n_faces)) & (lim.v_min > 0)
-    limits["speed"] = (jnp.where(slow & on, lim.v_min + dv - along, -inf),
-                     jnp.where(on, lim.v_max - dv - along, inf))
+    limits["speed"] = (jnp.full(along.shape, -inf), jnp.where(on, lim.v_max - dv - along, inf))
+    slow = (steps[None] < choice.arrival[:, None]) & inst.active[:, None] & (lim.v_min > 0)
+    chosen = jnp.take_along_axis(along, choice.speed_face[..., None], -1)[..., 0]
+    limits["min_speed"] = (jnp.where(slow, lim.v_min + dv - chosen, -inf), jnp.full(chosen.shape, inf))
     H = lim.n_faces
     limits["force"] = (jnp.full((C, T, H), -inf), jnp.where(on, lim.f_max - df, inf) * jnp.ones((C, T, H)))
     if d == 3:
@@ -216,5 +230,5 @@ def residual(cfg: RelaxConfig, inst: Instance, choice: Choice, forces: jax.Array
     _, g = _response(cfg)
     x = jnp.einsum("ts,csk->ctk", jnp.asarray(g[1:, :, 0], forces.dtype), forces)
     lo, hi = bounds(cfg, inst, choice, 0.0)
-    values = _flat(cfg, rows(cfg, x))
+    values = _flat(cfg, rows(cfg, x, slowest(cfg, choice)))
     return jnp.max(jnp.maximum(lo - values, values - hi))

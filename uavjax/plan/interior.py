@@ -65,9 +65,10 @@ class InteriorConfig:
                 raise ValueError(f"interior.{name}: must be {why}, got {getattr(self, name)}")
 
 
-def gram(cfg: RelaxConfig, C: int, weight: dict) -> jax.Array:
-    """Aᵀ diag(w) A (n, n) for the UNSCALED rows A of `fixed.rows` and row weights w, given
-    block by block as `fixed.rows` returns them; n = C·T·d in the variables' (C, T, d) order."""
+def gram(cfg: RelaxConfig, C: int, weight: dict, slowest: jax.Array) -> jax.Array:
+    """Aᵀ diag(w) A (n, n) for the UNSCALED rows A of `fixed.rows` (of the minimum-speed
+    normals slowest (C, T, 2)) and row weights w, given block by block as `fixed.rows`
+    returns them; n = C·T·d in the variables' (C, T, d) order."""
     d, T = cfg.dim, cfg.horizon
     dtype = weight["position"].dtype
     force_map, velocity_map = fixed._time_maps(cfg)
@@ -75,9 +76,10 @@ def gram(cfg: RelaxConfig, C: int, weight: dict) -> jax.Array:
     outer = lambda m: jnp.asarray(np.einsum("ts,tu->tsu", m, m), dtype)
     normals = jnp.asarray(hgon(cfg.vehicle.n_faces), dtype)
     own = jnp.zeros((C, T, d, T, d), dtype)
-    own = own.at[:, :, :2, :, :2].add(sum(
-        jnp.einsum("ctkl,tsu->cskul", jnp.einsum("cth,hk,hl->ctkl", weight[name], normals, normals), outer(m))
-        for name, m in (("speed", velocity_map), ("force", force_map))))
+    along = lambda name: jnp.einsum("cth,hk,hl->ctkl", weight[name], normals, normals)  # (C, T, 2, 2)
+    speed = along("speed") + jnp.einsum("ct,ctk,ctl->ctkl", weight["min_speed"], slowest, slowest)
+    own = own.at[:, :, :2, :, :2].add(sum(jnp.einsum("ctkl,tsu->cskul", w, outer(m))
+                                          for w, m in ((speed, velocity_map), (along("force"), force_map))))
     axes = jnp.arange(d)
     own = own.at[:, :, axes, :, axes].add(jnp.einsum("ctk,tsu->ksuc", weight["control"], outer(force_map)).transpose(0, 3, 1, 2))
     if d == 3:
@@ -105,14 +107,16 @@ def _blocks(layout: fixed.Layout, flat: jax.Array) -> dict:
 def _groups(cfg: RelaxConfig, layout: fixed.Layout, m: int) -> tuple[tuple[slice, float, float], ...]:
     """The inequalities σ r + τ t <= h as groups of rows, each a slice of the rows r (in
     `fixed._order`, then the goal rows) with its σ and τ: the upper bounds (σ 1), the lower
-    bounds (σ -1), and on the rows with a cost w·dist(r, [a, b]) its epigraph t:
-    r - t <= b, -r - t <= -a, -t <= 0. Rows that can have no such bound have no slot."""
+    bounds (σ -1), and on the rows with a cost w·dist(r, [a, b]) its epigraph t (the first
+    group's rows): r - t <= b, -r - t <= -a, -t <= 0, the last on the soft position rows
+    only (elsewhere a = b, and t >= |r - a| already). Rows that can have no such bound have
+    no slot."""
     start = lambda name: layout.blocks[name][0]
     end = lambda name: start(name) + int(np.prod(layout.blocks[name][1]))
     bounded = end("control") if cfg.dim == 3 else end("position")  # 2-D forces: no bound but the H-gon
     weighted = slice(start("position"), m)  # the position rows' slots are off unless soft: one shape for all
-    return ((slice(0, bounded), 1.0, 0.0), (slice(end("force"), bounded), -1.0, 0.0),
-            (weighted, 1.0, -1.0), (weighted, -1.0, -1.0), (weighted, 0.0, -1.0))
+    return ((slice(0, bounded), 1.0, 0.0), (slice(start("min_speed"), bounded), -1.0, 0.0),
+            (weighted, 1.0, -1.0), (weighted, -1.0, -1.0), (slice(start("position"), end("position")), 0.0, -1.0))
 
 
 class Iterate(NamedTuple):
@@ -152,7 +156,8 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     # the LP's rows (scaled), then the positions again: the goal rows that carry the pull
     scale = jnp.concatenate([jnp.asarray(layout.scale, dtype), jnp.ones(n, dtype)])
     m = scale.shape[0]
-    forward = lambda x: scale * jnp.concatenate([fixed._flat(cfg, fixed.rows(cfg, x.reshape(C, T, d))), x])
+    slowest = fixed.slowest(cfg, choice)
+    forward = lambda x: scale * jnp.concatenate([fixed._flat(cfg, fixed.rows(cfg, x.reshape(C, T, d), slowest)), x])
     x0 = jnp.zeros(n, dtype)
     backward = lambda r: jax.linear_transpose(forward, x0)(r)[0]
     unbounded = jnp.full(n, jnp.inf, dtype)
@@ -186,19 +191,23 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     cut = np.cumsum([0] + sizes)
     part = lambda v, g: v[cut[g] : cut[g + 1]]
     sigma = np.concatenate([np.full(k, sign) for k, (_, sign, _) in zip(sizes, groups)])
-    tau_groups = [g for g, (_, _, tau) in enumerate(groups) if tau]  # the epigraphs', τ = -1
-    h = jnp.concatenate([hi[groups[0][0]], -lo[groups[1][0]], far, -near, jnp.zeros_like(weight)])
+    # the epigraphs' groups (τ = -1), each on a slice of the epigraphs t
+    within = {g: slice(rows.start - epigraph.start, rows.stop - epigraph.start)
+              for g, (rows, _, tau) in enumerate(groups) if tau}
+    h = jnp.concatenate([hi[groups[0][0]], -lo[groups[1][0]], far, -near, jnp.zeros(sizes[4], dtype)])
     on = jnp.concatenate([jnp.isfinite(hi[groups[0][0]]), jnp.isfinite(lo[groups[1][0]]), absolute & jnp.isfinite(far),
-                          absolute & jnp.isfinite(near), absolute])
+                          absolute & jnp.isfinite(near), absolute[within[4]]])
     h = jnp.where(on, h, 0.0)
     count = jnp.maximum(jnp.sum(on), 1)
     mask = lambda v: jnp.where(on, v, 0.0)
-    lhs = lambda r, t: jnp.concatenate([sign * r[rows] + (tau * t if tau else 0.0) for rows, sign, tau in groups])
+    lhs = lambda r, t: jnp.concatenate([sign * r[rows] + (tau * t[within[g]] if tau else 0.0)
+                                        for g, (rows, sign, tau) in enumerate(groups)])
     # slot values summed into the rows (with σ: Gᵀ v), and into the epigraphs (the sum
     # over their groups; with their τ = -1 it is -Hᵀ v)
     spread = lambda v, signs=sigma: sum(jnp.zeros(m, dtype).at[rows].add(part(signs * v, g))
                                         for g, (rows, sign, _) in enumerate(groups) if sign)
-    on_t = lambda v: sum(part(v, g) for g in tau_groups)
+    W = epigraph.stop - epigraph.start
+    on_t = lambda v: sum(jnp.pad(part(v, g), (t.start, W - t.stop)) for g, t in within.items())
 
     def residuals(x, t, s, z):
         r = forward(x)
@@ -213,7 +222,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
         w = mask(z / s)
         d_xt, d_t = part(w, 3) - part(w, 2), jnp.where(absolute, on_t(w), 1.0)
         rows = spread(w, np.abs(sigma)).at[epigraph].add(-jnp.where(absolute, d_xt**2 / d_t, 0.0)) + quadratic
-        gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2)) + jnp.diag(
+        gram_ = gram(cfg, C, _blocks(layout, rows[: m - n] * scale[: m - n] ** 2), slowest) + jnp.diag(
             rows[m - n :] + solver.regularization)
         # a pivot floor of eps × the largest pivot: in float32 the matrix's condition near
         # the optimum (weights z/s from 1e-6 to 1e6) breaks the Cholesky down from ~450
@@ -255,7 +264,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     s0 = jnp.where(on, jnp.maximum(h - lhs(jnp.zeros(m, dtype), t0), 1.0), 1.0)
     # duals that meet the epigraphs' stationarity w = z_2 + z_3 + z_4 from the start
     share = weight / jnp.maximum(on_t(on.astype(dtype)), 1)
-    z0 = mask(jnp.concatenate([jnp.ones(cut[2], dtype), share, share, share]))
+    z0 = mask(jnp.concatenate([jnp.ones(cut[2], dtype), share, share, share[within[4]]]))
     state = Iterate(x0, t0, s0, z0)
     if primal is not None:
         warm = Iterate(primal, jnp.zeros_like(t0), s0, jnp.zeros_like(z0))
