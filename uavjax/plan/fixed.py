@@ -110,9 +110,9 @@ def _order(cfg: RelaxConfig) -> tuple[str, ...]:
         ("formation",) if cfg.formation else ()) + ("position", "control")
 
 
-def slowest(cfg: RelaxConfig, choice: Choice) -> jax.Array:
+def slowest(cfg: RelaxConfig, choice: Choice, dtype) -> jax.Array:
     """(C, T, 2) the H-gon normal of each step's minimum-speed face."""
-    return jnp.asarray(hgon(cfg.vehicle.n_faces))[choice.speed_face]
+    return jnp.asarray(hgon(cfg.vehicle.n_faces), dtype)[choice.speed_face]
 
 
 def _dense(cfg: RelaxConfig, C: int, slowest=None) -> np.ndarray:
@@ -230,5 +230,5 @@ def residual(cfg: RelaxConfig, inst: Instance, choice: Choice, forces: jax.Array
     _, g = _response(cfg)
     x = jnp.einsum("ts,csk->ctk", jnp.asarray(g[1:, :, 0], forces.dtype), forces)
     lo, hi = bounds(cfg, inst, choice, 0.0)
-    values = _flat(cfg, rows(cfg, x, slowest(cfg, choice)))
+    values = _flat(cfg, rows(cfg, x, slowest(cfg, choice, x.dtype)))
     return jnp.max(jnp.maximum(lo - values, values - hi))

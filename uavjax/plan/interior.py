@@ -156,7 +156,7 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     # the LP's rows (scaled), then the positions again: the goal rows that carry the pull
     scale = jnp.concatenate([jnp.asarray(layout.scale, dtype), jnp.ones(n, dtype)])
     m = scale.shape[0]
-    slowest = fixed.slowest(cfg, choice)
+    slowest = fixed.slowest(cfg, choice, dtype)
     forward = lambda x: scale * jnp.concatenate([fixed._flat(cfg, fixed.rows(cfg, x.reshape(C, T, d), slowest)), x])
     x0 = jnp.zeros(n, dtype)
     backward = lambda r: jax.linear_transpose(forward, x0)(r)[0]
