@@ -2,13 +2,13 @@
 defaults:
   - eval_schema
   - scenario: encounter
-  - planner: relax
+  - planner: choice
   - adsb: default
   - tracking: imm
   - safety: default
   - _self_
 
-n_scenarios: 4096
+n_scenarios: 1024
 seed: 0
 
 hydra:

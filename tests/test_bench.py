@@ -74,9 +74,9 @@ def test_relax_bench_reports_a_ratio_and_the_plans_quality(capsys):
     fields = dict(kv.split("=") for kv in line.split())
     assert {"feasible_frac", "median_gap", "plans_per_s", "scip_per_s", "instances", "candidates", "lp_iterations",
             "lp_agree"} <= set(fields)
-    # Newton steps per LP, the mean: 4 starts × (15 cold + 7 warm) in the approach, the kept path's 3 earlier
-    # rounds × 7, the joint solve's 10, over 4 × 2 + 3 + 1 LPs
-    assert fields["lp_iterations"] == f"{(4 * (15 + 7) + 3 * 7 + 10) / 12:.1f}" and fields["candidates"] == "12"
+    # Newton steps per LP, the mean: 4 starts × (15 cold + 7 warm) in the approach, the kept path's 5 earlier
+    # rounds × 7, the joint solve's 10, over 4 × 2 + 5 + 1 LPs
+    assert fields["lp_iterations"] == f"{(4 * (15 + 7) + 5 * 7 + 10) / 14:.1f}" and fields["candidates"] == "14"
     assert fields["lp_agree"] == "1.00"  # the flag is the exact check's verdict
 
 

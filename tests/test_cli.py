@@ -225,11 +225,11 @@ def test_multirun_on_a_local_ray(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_ray_launcher")
     sweep = tmp_path / "sweep"
     args = ["-m", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
-            "+hydra.launcher.ray.init.include_dashboard=false", *SMALL, "seed=0,1", f"hydra.sweep.dir={sweep}"]
-    proc = uavjax_eval(*args, cwd=tmp_path)
+            "+hydra.launcher.ray.init.include_dashboard=false", *SMALL, "seed=3", f"hydra.sweep.dir={sweep}"]
+    proc = uavjax_eval(*args, cwd=tmp_path)  # one job: a second is the same path, and each costs a Ray worker's start
     assert proc.returncode == 0, proc.stderr
-    summaries = [json.loads((sweep / str(i) / "summary.json").read_text()) for i in (0, 1)]
-    assert [s["seed"] for s in summaries] == [0, 1] and all(s["n_scenarios"] == 40 for s in summaries)
+    summary = json.loads((sweep / "0" / "summary.json").read_text())
+    assert summary["seed"] == 3 and summary["n_scenarios"] == 40
 
 
 def test_validate_names_the_bad_field_and_exits_3(tmp_path, capsys, monkeypatch):

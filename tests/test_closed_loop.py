@@ -10,7 +10,7 @@ import verify
 from uavjax.plan.closed_loop import true_boxes
 from uavjax.plan.convert import swept, to_problem
 from uavjax.plan.pipeline import eval_chunk, fly_scenario
-from uavjax.plan.relax import take, to_plan
+from uavjax.plan.instance import take, to_plan
 from uavjax.sim.scenario import Scenario, ScenarioConfig
 from uavjax.sim.setup import PlannerConfig, Setup
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import verify
-from uavjax.plan import choice, fixed, interior, relax
+from uavjax.plan import choice, fixed, interior, relax, violations
 from uavjax.plan.convert import lookahead_steps, to_problem
 from uavjax.plan.pipeline import run_batch
 from uavjax.sim.scenario import ScenarioConfig
@@ -40,7 +40,8 @@ def scip_fixed(problem, margin: float):
         s.chgVarUb(var, value)
 
     def optimum(c: fixed.Choice):
-        box, pair, arrival, speed = (np.asarray(x) for x in (c.box_face, c.separation_face, c.arrival, c.speed_face))
+        box, pair, arrival, speed, visit = (np.asarray(x) for x in (c.box_face, c.separation_face, c.arrival,
+                                                                    c.speed_face, c.visit))
         s.freeTransform()
         for (v, n, t), faces in milp.faces.items():
             for face, b, _ in faces:
@@ -54,6 +55,9 @@ def scip_fixed(problem, margin: float):
         for (v, t), zs in milp.min_speed.items():
             for h, z in zs:
                 fix(z, float(t < arrival[v] and h == speed[v, t - 1]))
+        for (v, w), visits in milp.visits.items():
+            for t, u in visits:
+                fix(u, float(t == visit[v, w]))
         s.optimize()
         return s.getObjVal() if s.getStatus() == "optimal" else None
 
@@ -62,7 +66,8 @@ def scip_fixed(problem, margin: float):
 
 def perturbed(cfg, inst, states, arrival, rng, n):
     """n choices near the plan's: its own, and with the arrival moved, box faces and
-    separation faces flipped at random steps (so that some are infeasible)."""
+    separation faces flipped at random steps, waypoints visited a step off (so that some
+    are infeasible)."""
     d = cfg.dim
     base = choice.choice_of(cfg, inst, jnp.asarray(states[..., :d]), jnp.asarray(states[..., d:]), arrival)
     out = [base]
@@ -74,8 +79,21 @@ def perturbed(cfg, inst, states, arrival, rng, n):
         flips = rng.random(pair.shape) < 0.01
         pair[flips] = rng.integers(0, 2 * d, size=flips.sum())
         late = np.minimum(np.asarray(arrival) + rng.integers(0, 4, size=len(arrival)), cfg.horizon)
-        out.append(fixed.Choice(jnp.asarray(box), jnp.asarray(pair), jnp.asarray(late, jnp.int32), base.speed_face))
+        visit = np.clip(np.asarray(base.visit) + rng.choice([0, 0, 0, -1, 1], size=base.visit.shape), 1, cfg.horizon)
+        out.append(fixed.Choice(jnp.asarray(box), jnp.asarray(pair), jnp.asarray(late, jnp.int32), base.speed_face,
+                                jnp.asarray(visit, jnp.int32), jnp.asarray(late, jnp.int32)))
     return out
+
+
+def with_waypoint(problem):
+    """The problem with its first vehicle through a waypoint 60 m to the right of its
+    straight route, a third of the way along (clear of the boxes in `crossing`'s seeds 1 and 3)."""
+    v = problem.vehicles[0]
+    start, goal = v.initial_state[:2], v.goal
+    left = np.array([-(goal - start)[1], (goal - start)[0]]) / np.linalg.norm(goal - start)
+    point = start + 0.3 * (goal - start) - 60.0 * left
+    assert not any(np.all((point > b.lo - 20) & (point < b.hi + 20)) for b in problem.static_boxes)
+    return dataclasses.replace(problem, vehicles=(dataclasses.replace(v, waypoints=point[None]),) + problem.vehicles[1:])
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +104,10 @@ def reference():
     cases = []
     for seed in SEEDS:
         problem = crossing(seed, n_vehicles=2)
+        if seed % 2:  # the first vehicle through a waypoint off its route
+            problem = with_waypoint(problem)
         cfg = relax.config_for(problem)
-        inst = jax.tree_util.tree_map(jnp.asarray, relax.from_problem(problem))
+        inst = jax.tree_util.tree_map(jnp.asarray, relax.from_problem(problem, n_waypoints=1))
         best = verify.solve(verify.build(problem), verify.Limits(time_limit=60.0, gap=0.0)).plan
         choices = perturbed(cfg, inst, best.states, best.arrival_step, rng, PER_INSTANCE)
         planned, exact = scip_fixed(problem, SOLVER.margin), scip_fixed(problem, 0.0)
@@ -174,7 +194,7 @@ def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     normals = verify.kinematics.hgon(cfg.vehicle.n_faces)
     slowest = normals[np.random.default_rng(3).integers(0, cfg.vehicle.n_faces, (3, 6))]
     rows = fixed.rows(cfg, jnp.asarray(x), jnp.asarray(slowest))
-    _, g = relax._response(cfg)
+    _, g = violations.response(cfg)
     f = np.einsum("ts,csk->ctk", np.linalg.inv(g[1:, :, 0]), x)  # x: the forced positions
     v = np.einsum("ts,csk->ctk", g[1:, :, 1], f)
     np.testing.assert_allclose(rows["control"], f, rtol=1e-9, atol=1e-9)
@@ -191,13 +211,16 @@ def test_rows_are_the_dense_operator_and_the_newton_matrix_is_its_gram():
     np.testing.assert_allclose(newton, dense.T @ (w[:, None] * dense), rtol=1e-10, atol=1e-8)
 
 
-def test_planner_plans_a_3d_formation_past_a_box_as_scip_does():
-    """The other shape: 3-D, a pair held in formation, a box across the first one's route."""
+def test_planner_plans_a_3d_formation_past_a_box_and_through_a_waypoint_as_scip_does():
+    """The other shape: 3-D, a pair held in formation, a box across the first one's route,
+    a waypoint 8 m above the second one's (measured: 1.5e-5 above SCIP's optimum; at 15 m
+    above, 14 %: it arrives a step late). Before a formation's vehicles took their plans
+    from one round, the waypoint made them mix two rounds' plans into an infeasible one."""
     from test_verify import problem, vehicle
 
-    lift = dict(waypoints=np.zeros((0, 3)))
-    pair = problem([vehicle((0, 0, 10), (10, 0, 0), (80, 0, 10), **lift),
-                    vehicle((0, 12, 10), (10, 0, 0), (80, 12, 10), **lift)], 9, boxes=[((35, -20, 0), (45, 2, 30))],
+    pair = problem([vehicle((0, 0, 10), (10, 0, 0), (80, 0, 10), waypoints=np.zeros((0, 3))),
+                    vehicle((0, 12, 10), (10, 0, 0), (80, 12, 10), waypoints=np.array([[60.0, 12.0, 18.0]]))], 9,
+                   boxes=[((35, -20, 0), (45, 2, 30))],
                    dim=3, position_min=np.array([-100.0, -100.0, 0.0]), position_max=np.array([100.0, 100.0, 50.0]))
     p = dataclasses.replace(pair, formation=verify.Formation(np.array([[0.0, 0.0, 0.0], [0.0, 12.5, 0.0]]), "fixed", 0.2))
     out = choice.plan_batch(relax.config_for(p), choice.ChoiceConfig(), relax.stack([relax.from_problem(p)]),
@@ -207,6 +230,21 @@ def test_planner_plans_a_3d_formation_past_a_box_as_scip_does():
     assert exact.feasible and bool(out.feasible[0])
     optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=0.0)).objective
     assert optimum - 1e-6 <= float(exact.cost) <= optimum * (1 + 1e-3)  # measured: 7e-6 above
+
+
+def test_planner_visits_waypoints_as_scip_does():
+    """2-D, each vehicle its own LP in the rounds: a first vehicle through a waypoint off its
+    route, its plan flagged feasible exactly when the exact check passes it, near SCIP's
+    optimum (measured: 0.01 % and 2.9 % above)."""
+    problems = [with_waypoint(crossing(seed, n_vehicles=2)) for seed in (1, 3)]
+    out = choice.plan_batch(relax.config_for(problems[0]), choice.ChoiceConfig(),
+                            relax.stack([relax.from_problem(p) for p in problems]), jax.random.key(0))
+    for i, p in enumerate(problems):
+        one = relax.take(out.plan, i)
+        exact = verify.check(p, relax.to_plan(one, relax.from_problem(p), p))
+        assert exact.feasible and bool(out.feasible[i]), exact.violations[:3]
+        optimum = verify.solve(verify.build(p), verify.Limits(time_limit=60.0, gap=0.0)).objective
+        assert optimum - 1e-6 <= float(exact.cost) <= 1.05 * optimum, (float(exact.cost), optimum)
 
 
 def test_planner_choice_in_the_pipeline_flies_plans_that_pass_the_exact_check():

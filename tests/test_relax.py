@@ -8,10 +8,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_fixed import with_waypoint
 from test_verify import LINE, cruise, problem, vehicle
 
 import verify
 from uavjax.plan import relax as R
+from uavjax.plan.sensitivity import separation_sensitivity, tracked_boxes
+from uavjax.plan.starts import _beside
+from uavjax.sim.dynamics import discretize, rollout
 from verify.instances import crossing
 
 
@@ -48,7 +52,10 @@ def hand_built():
     off = np.array([[0.0, 0.0], [0.0, 12.5]])
     formed = dataclasses.replace(pair, vehicle_separation=10.0, formation=verify.Formation(off, "fixed", 0.2))
     yield "formation", formed, cruise(formed)
-    yield "feasible", LINE, cruise(LINE)
+    missed = dataclasses.replace(LINE, vehicles=(dataclasses.replace(LINE.vehicles[0], waypoints=np.array([[25.0, 7.0]])),))
+    yield "waypoint", missed, cruise(missed)  # nearest at steps 2 and 3: 5 m along, 7 across
+    met = dataclasses.replace(LINE, vehicles=(dataclasses.replace(LINE.vehicles[0], waypoints=np.array([[21.0, 1.5]])),))
+    yield "feasible", met, cruise(met)
 
 
 @pytest.mark.parametrize("name, p, plan", list(hand_built()), ids=[c[0] for c in hand_built()])
@@ -61,12 +68,13 @@ def test_jax_violation_equals_the_exact_checks_largest_excess(name, p, plan):
 # one relaxation shape for the rest of the module (it compiles once)
 CFG = {}  # the defaults: a cut-down schedule leaves 0.1-2 m of violation here
 PROBLEMS = [crossing(seed, n_vehicles=2, horizon=18, n_boxes=3) for seed in range(4)]
+PROBLEMS[1::2] = [with_waypoint(p) for p in PROBLEMS[1::2]]  # the relaxation visits waypoints too
 
 
 @pytest.fixture(scope="module")
 def relaxed():
     cfg = R.config_for(PROBLEMS[0], **CFG)
-    instances = R.stack([R.from_problem(p) for p in PROBLEMS])
+    instances = R.stack([R.from_problem(p, n_waypoints=1) for p in PROBLEMS])
     return cfg, instances, R.relax_batch(cfg, instances, jax.random.key(0))
 
 
@@ -113,7 +121,7 @@ def test_separation_gradient_through_the_tracker_matches_central_differences():
     key, tracker = jax.random.key(0), TrackerConfig(accel_psd_h=0.5)
     error = jnp.array([[1.0, -0.5], [0.3, 0.8]])
     kw = {"tracker": tracker, "report_error": error, "vel_sigma": 0.5}
-    sensitivity = jax.jit(lambda s, g: R.separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0, **kw))
+    sensitivity = jax.jit(lambda s, g: separation_sensitivity(cfg, inst, key, intruder, s, g, 30.0, **kw))
     value, grads = sensitivity(1.0, 8.0)
     f = lambda s, g: sensitivity(s, g)[0]  # the same compiled function for the differences
     h = 1e-5
@@ -123,7 +131,7 @@ def test_separation_gradient_through_the_tracker_matches_central_differences():
         assert abs(float(g)) > 1e-3  # the plan really depends on both
         assert float(g) == pytest.approx(float(ref), rel=1e-3)
     # the box the planner saw: the filter's prediction from one report, 30 m + 2σ, σ growing
-    centre, half = R.tracked_boxes(cfg, tracker, intruder, error, 8.0, 0.5, 30.0)
+    centre, half = tracked_boxes(cfg, tracker, intruder, error, 8.0, 0.5, 30.0)
     np.testing.assert_allclose(centre[0], intruder[0] + 8.0 * error[0], atol=0.05)  # the prior is centred on it
     posterior = (1 / tracker.init_pos_sigma**2 + 1 / 8.0**2) ** -0.5  # the first update, in closed form
     np.testing.assert_allclose(half[0], 30.0 + 2 * posterior, rtol=1e-3)
@@ -134,7 +142,7 @@ def test_unsupported_problems_are_refused_with_the_field():
     with_waypoint = dataclasses.replace(LINE, vehicles=(dataclasses.replace(LINE.vehicles[0],
                                                                             waypoints=np.array([[10.0, 0]])),))
     with pytest.raises(ValueError, match="waypoints"):
-        R.from_problem(with_waypoint)
+        R.from_problem(with_waypoint, n_waypoints=0)
     mixed = problem([vehicle((0, 0), (10, 0), (40, 0)), vehicle((0, 20), (10, 0), (40, 20), v_max=30.0)], 4)
     with pytest.raises(ValueError, match=r"vehicles\[1\]\.v_max"):
         R.config_for(mixed)
@@ -191,8 +199,9 @@ def test_the_relaxation_needs_no_other_module_to_load_verify_first():
     import subprocess
     import sys
 
-    code = ("import uavjax.plan.relax as R; from verify.instances import crossing; p = crossing(0); "
-            "R._response(R.config_for(p)); R.from_problem(p)")
+    code = ("import uavjax.plan.relax as R; from uavjax.plan.violations import response; "
+            "from verify.instances import crossing; p = crossing(0); "
+            "response(R.config_for(p)); R.from_problem(p)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
 
@@ -307,8 +316,8 @@ def test_earliest_arrival_counts_the_climb_limit_and_bounds_the_fastest_flight()
     # the guess aimed at the goal never descends faster than the limit, so it arrives no
     # sooner than the bound says
     forces = R.steered(cfg, start[0], goal[0][None], goal[0], cfg.horizon)
-    ad, bd = R.discretize(3, cfg.dt, lim.mass, lim.damping)
-    states = R.rollout(ad, bd, start[0], forces)
+    ad, bd = discretize(3, cfg.dt, lim.mass, lim.damping)
+    states = rollout(ad, bd, start[0], forces)
     assert float(jnp.min(states[:, 5])) >= lim.vz_min - 1e-4
     inside = jnp.all(jnp.abs(states[:, :3] - goal[0]) <= lim.goal_tolerance, -1)
     assert int(jnp.argmax(inside)) >= int(R.earliest_arrival(cfg, inst)[0])
@@ -349,7 +358,7 @@ def test_a_route_crosses_a_box_exactly_where_points_along_it_lie_inside():
 
     def crosses(lo, hi, active, ends):
         inst = type("Boxes", (), {"box_lo": lo, "box_hi": hi, "box_active": active})
-        return R._beside(cfg, inst, ends[0], ends[1])[0]
+        return _beside(cfg, inst, ends[0], ends[1])[0]
 
     got = np.asarray(jax.vmap(crosses)(*(jnp.asarray(a) for a in (lo, hi, active, ends))))
     t = np.linspace(0, 1, 4001)[:, None]

@@ -40,7 +40,7 @@ def write_bundles(setup, kept, paths: list[Path]) -> None:
     """The first len(paths) scenarios of `kept` = (scenario, flight, planned), numpy with
     a leading batch axis, as bundle files (problem on the plan grid, relaxed plan)."""
     from ..plan.convert import to_problem
-    from ..plan.relax import take, to_plan
+    from ..plan.instance import take, to_plan
 
     scenarios, _, planned = kept
     step = setup.planner.step

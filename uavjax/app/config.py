@@ -108,7 +108,7 @@ class VerifySchema:
 class EvalSchema:
     """Top level of `uavjax eval` (stable keys: n_scenarios, seed, scenario=, planner=, verify.*)."""
 
-    n_scenarios: int = 4096
+    n_scenarios: int = 1024
     seed: int = 0
     chunk_size: int = 1024
     progress: bool = True

@@ -3,11 +3,11 @@
 
 ONE instance at a time (vmap at the edge). The discrete choice (per box and step the face
 a vehicle stays outside of, per vehicle pair and step the separation face, the arrival
-step, the minimum-speed face) is read off a path (`choice_of`: the face with the most
-room), and the LP of that choice (`fixed`) is solved exactly by an interior point
-(`interior`). The path starts as `relax.initial`'s (the straight line, past the crossed
-boxes on the nearer and the farther side, random via points) and is improved by
-sequential convex programming:
+step, the minimum-speed face, the step each waypoint is visited) is read off a path
+(`choice_of`: the face with the most room), and the LP of that choice (`fixed`) is solved
+exactly by an interior point (`interior`). The path starts as `starts.initial`'s (the
+straight line, past the crossed boxes on the nearer and the farther side, random via
+points; the waypoints first) and is improved by sequential convex programming:
 1. `approach_rounds` rounds: the faces read off the path, the goal window held at T only,
    the faces (and window) SOFT, a cost `soft` × the distance outside them, and the pull
    `pull` × Σ_t |p_t - g|₁ drawing the plan to its goal as early as it can. The plan meets
@@ -19,8 +19,11 @@ sequential convex programming:
    plan held (an exact penalty: where an earlier arrival is possible, the plan makes it,
    else it stays as early as it can get). More starts find more ways round the boxes;
    the earlier rounds only pull a way found earlier in time, so one way each does about
-   as well (4 starts keeping 1: 99 Newton steps an instance, where 3 keeping 3 take 124:
-   docs/models.md).
+   as well. Each round moves the arrival at most a step, so there are 5 of them: with a
+   minimum speed, the eval's plans come out of the approach late (4 starts keeping 1:
+   113 Newton steps an instance; docs/models.md).
+   The minimum speed holds in these rounds until the path reaches its goal window, not
+   until the target: in the approach, whose target is T, it would keep a vehicle flying.
 Without a formation, each vehicle's LP of a round is solved alone: every other vehicle is
 a moving box of half the separation about the two vehicles' midpoint on the last path
 (`_alone`), so that a round is C LPs of T·d variables where one joint LP would factor a
@@ -28,8 +31,9 @@ matrix of C·T·d (a formation's vehicles, which move as one, are solved as one 
 Each round's LP differs from the one before only in some faces, boxes and the goal
 window, so after each start's first round (a cold interior point, 10 Newton steps) a
 round starts from the last one's primal-dual point and takes `round_iterations` (7).
-Per vehicle, the plan that meets its own constraints exactly and arrives first wins; the
-vehicles' plans are put together, their choice read off again and solved as one LP with
+Per vehicle, the plan that meets its own constraints exactly and arrives first wins (a
+formation's vehicles take theirs from one plan, the best summed); the vehicles' plans are
+put together, their choice read off again and solved as one LP with
 every constraint hard, at those arrivals, started from those plans (10 steps). Its plan
 is the answer, feasible when it meets every constraint exactly (no margin); an instance
 whose plan does not flies it, reported as infeasible.
@@ -47,14 +51,16 @@ import numpy as np
 
 from ..sim.dynamics import hgon_normals
 from . import fixed, interior
-from .relax import Instance, Relaxed, RelaxConfig, _faces, _force, _pairs, initial, plan_of, violations
+from .instance import Instance, Relaxed, RelaxConfig
+from .starts import initial, to_force
+from .violations import face_slacks, plan_of, vehicle_pairs, violations
 
 
 @dataclass(frozen=True)
 class ChoiceConfig:
     """Static settings of the planner.
 
-    starts: paths to start from per vehicle (`relax.initial`'s restarts); keep: how many
+    starts: paths to start from per vehicle (`starts.initial`'s restarts); keep: how many
     of them each vehicle takes on from the approach to the earlier rounds; approach_rounds,
     earlier_rounds: the soft rounds (see the module docstring); pull 1/m: the weight of
     Σ_t |p_t - g|₁ against the fuel (1/N); soft 1/m: the weight of the distance outside a
@@ -67,7 +73,7 @@ class ChoiceConfig:
     starts: int = 4
     keep: int = 1
     approach_rounds: int = 2
-    earlier_rounds: int = 3
+    earlier_rounds: int = 5
     pull: float = 1.0
     soft: float = 100.0
     solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=10))
@@ -121,17 +127,33 @@ class Chosen:
 def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities: jax.Array, arrival) -> fixed.Choice:
     """The choice a path takes: positions, velocities (C, T+1, d) at steps 0..T; arrival
     (C,) int. Per box, pair and step the face with the most room; the H-gon face the
-    velocity points along for the minimum speed."""
+    velocity points along for the minimum speed; per waypoint the step nearest it, or,
+    where the path misses it there still heading for it, the step after (a plan can always
+    reach a point later by slowing, not always sooner)."""
     p = positions[:, None]
-    static = _faces(inst.box_lo[None, :, None] - p, p - inst.box_hi[None, :, None])
-    moving = _faces(inst.moving_lo[None] - p, p - inst.moving_hi[None])
+    static = face_slacks(inst.box_lo[None, :, None] - p, p - inst.box_hi[None, :, None])
+    moving = face_slacks(inst.moving_lo[None] - p, p - inst.moving_hi[None])
     box_face = jnp.argmax(jnp.concatenate([static, moving], 1), -1)[:, :, 1:]
-    i, j = _pairs(positions.shape[0])
+    i, j = vehicle_pairs(positions.shape[0])
     gap = positions[i, 1:] - positions[j, 1:]
-    separation_face = jnp.argmax(_faces(-gap, gap), -1)
+    separation_face = jnp.argmax(face_slacks(-gap, gap), -1)
     speed_face = jnp.argmax(velocities[:, 1:, :2] @ hgon_normals(cfg.vehicle.n_faces).T, -1)
-    return fixed.Choice(box_face.astype(jnp.int32), separation_face.astype(jnp.int32),
-                        jnp.asarray(arrival, jnp.int32), speed_face.astype(jnp.int32))
+    miss = jnp.max(jnp.abs(positions[:, None, 1:] - inst.waypoint[:, :, None]), -1)  # (C, W, T)
+    nearest = jnp.argmin(miss, -1) + 1  # (C, W)
+    at = lambda x: jnp.take_along_axis(x, nearest[..., None], 1)  # (C, T+1, d) -> (C, W, d)
+    heading_for = jnp.sum((inst.waypoint - at(positions)) * at(velocities), -1) > 0
+    missed = jnp.min(miss, -1) > cfg.vehicle.goal_tolerance
+    visit = jnp.minimum(nearest + (heading_for & missed), cfg.horizon)
+    arrival = jnp.asarray(arrival, jnp.int32)
+    return fixed.Choice(box_face.astype(jnp.int32), separation_face.astype(jnp.int32), arrival,
+                        speed_face.astype(jnp.int32), visit.astype(jnp.int32), arrival)
+
+
+def _reached(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> jax.Array:
+    """(C,) int the first step 1..T at which each path, positions (C, T+1, d), is inside its
+    goal window; T where it never is."""
+    inside = jnp.all(jnp.abs(positions[:, 1:] - inst.goal[:, None]) <= cfg.vehicle.goal_tolerance, -1)  # (C, T)
+    return jnp.where(jnp.any(inside, -1), jnp.argmax(inside, -1) + 1, cfg.horizon).astype(jnp.int32)
 
 
 def _alone(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> tuple[RelaxConfig, Instance]:
@@ -153,7 +175,8 @@ def _alone(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> tuple[Rela
         moving_hi=jnp.concatenate([shared.moving_hi, centre + half], 1),
         moving_until=jnp.concatenate([jnp.minimum(shared.moving_until, K), jnp.full((C, C - 1), T)], 1),
         moving_active=jnp.concatenate([shared.moving_active, inst.active[:, None] & inst.active[others]], 1),
-        formation=jnp.zeros((C, 1, cfg.dim), inst.formation.dtype))
+        formation=jnp.zeros((C, 1, cfg.dim), inst.formation.dtype), waypoint=inst.waypoint[:, None],
+        waypoint_active=inst.waypoint_active[:, None])
     return dataclasses.replace(cfg, moving_steps=None, formation=False), alone
 
 
@@ -165,15 +188,22 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
     d, T = cfg.dim, cfg.horizon
     later = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
 
-    def joint(solver, states, target, warm):
+    # the minimum speed holds until the path reaches its goal window, not until the target: in
+    # the approach, whose target is T, it would keep every vehicle flying until T
+    def soft_choice(cfg, inst, states, target):
         c = choice_of(cfg, inst, states[..., :d], states[..., d:], target)
+        until = jnp.minimum(target, _reached(cfg, inst, states[..., :d]))
+        return dataclasses.replace(c, min_speed_until=until)
+
+    def joint(solver, states, target, warm):
+        c = soft_choice(cfg, inst, states, target)
         return interior.iterate(cfg, solver, inst, c, choice_cfg.pull, choice_cfg.soft, warm)
 
     def alone(solver, states, target, warm):
         own_cfg, own = _alone(cfg, inst, states[..., :d])
 
         def one(i, s, a, w):
-            c = choice_of(own_cfg, i, s[None, :, :d], s[None, :, d:], a[None])
+            c = soft_choice(own_cfg, i, s[None], a[None])
             return interior.iterate(own_cfg, solver, i, c, choice_cfg.pull, choice_cfg.soft, w)
 
         forces, it = jax.vmap(one)(own, states, target, warm)
@@ -220,12 +250,14 @@ def rank(inst: Instance, controls: jax.Array, own: jax.Array, arrival: jax.Array
 
 def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Chosen:
     """The planner's best plan for ONE instance (see the module docstring)."""
-    d, T = cfg.dim, cfg.horizon
+    d = cfg.dim
     C = inst.start.shape[0]
     short = dataclasses.replace(cfg, restarts=choice_cfg.starts)
-    paths = jax.vmap(lambda w: plan_of(cfg, inst, _force(cfg, w)).states)(initial(short, inst, key))  # (N, C, T+1, 2d)
+    paths = jax.vmap(lambda w: plan_of(cfg, inst, to_force(cfg, w)).states)(initial(short, inst, key))  # (N, C, T+1, 2d)
     states, controls, own, arrival = _rounds(cfg, choice_cfg, inst, paths)
-    pick = jnp.argmin(rank(inst, controls, own, arrival), 0)  # (C,) per vehicle
+    score = rank(inst, controls, own, arrival)  # (M, C)
+    # per vehicle, but a formation's vehicles from one plan: each other's plans were solved as one
+    pick = jnp.broadcast_to(jnp.argmin(jnp.sum(score, 1)), (C,)) if cfg.formation else jnp.argmin(score, 0)
     vehicles = jnp.arange(C)
     states, arrival = states[pick, vehicles], arrival[pick, vehicles]
     # all together, every constraint hard, at those arrivals

@@ -23,18 +23,11 @@ import jax.numpy as jnp
 from ..sim.dynamics import Trajectory, discretize, rollout
 from ..sim.setup import Setup, plan_horizon, replan_steps
 from .convert import corner_margin, intruder_boxes, lookahead_steps, swept
-from .relax import (
-    Instance,
-    Planned,
-    earliest_arrival,
-    from_scenario,
-    initial,
-    plan_of,
-    refine,
-    scenario_config,
-    steered,
-    unforce,
-)
+from .instance import Instance, from_scenario
+from .open_loop import Planned, scenario_config
+from .relax import refine
+from .starts import earliest_arrival, initial, steered, unforce
+from .violations import plan_of
 
 ABSENT = 1.0e4  # m beyond the airspace: where a box that did not count at a step is put
 

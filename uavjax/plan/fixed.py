@@ -16,7 +16,7 @@ are the positions' forced parts, not the forces (`_time_maps`).
 
 Constraints are planned `margin` inside (δ m on positions, δ/dt on speeds, δ m/dt² on
 forces, as `verify.Formulation(tighten=δ)`), and a candidate is feasible when its plan
-passes the exact constraints WITHOUT the margin (`relax.violation`, `residual`): an
+passes the exact constraints WITHOUT the margin (`violations.violation`, `residual`): an
 infeasible choice is never returned as a plan.
 """
 
@@ -32,7 +32,8 @@ import numpy as np
 from verify.kinematics import hgon
 
 from ..sim.dynamics import hgon_normals
-from .relax import Instance, RelaxConfig, _pairs, _response
+from .instance import Instance, RelaxConfig
+from .violations import response, vehicle_pairs
 
 
 @jax.tree_util.register_dataclass
@@ -45,13 +46,18 @@ class Choice:
     separation_face: (P, T) int, per vehicle pair i < j (np.triu_indices order) the face of
     p_i - p_j: 2k at most -separation on axis k, 2k+1 at least +separation;
     arrival: (C,) int in [0, T], the step from which the goal window holds;
-    speed_face: (C, T) int, the H-gon normal along which the speed is >= v_min before arrival.
+    speed_face: (C, T) int, the H-gon normal along which the speed is >= v_min before arrival;
+    visit: (C, W) int in [1, T], the step at which each waypoint is visited (thesis 3.35);
+    min_speed_until: (C,) int, the minimum speed holds at the steps before it: the arrival,
+    in the MILP; a soft round of `choice` ends it where the path reaches its goal window.
     """
 
     box_face: jax.Array
     separation_face: jax.Array
     arrival: jax.Array
     speed_face: jax.Array
+    visit: jax.Array
+    min_speed_until: jax.Array
 
 
 @dataclass(frozen=True)
@@ -71,7 +77,7 @@ def _time_maps(cfg: RelaxConfig) -> tuple[np.ndarray, np.ndarray]:
     Positions, not forces, are the variables: a position row is then a unit row and a force
     a second difference of x, where in f a position is a double sum (a first-order solver
     on the forces converged far slower: docs/models.md)."""
-    _, g = _response(cfg)
+    _, g = response(cfg)
     force = np.linalg.inv(g[1:, :, 0])
     return force, g[1:, :, 1] @ force
 
@@ -91,7 +97,7 @@ def rows(cfg: RelaxConfig, x: jax.Array, slowest: jax.Array) -> dict:
            "force": f[..., :2] @ normals.T, "control": f}
     if d == 3:
         out["climb"] = v[..., 2]
-    i, j = _pairs(C)
+    i, j = vehicle_pairs(C)
     out["separation"] = x[i] - x[j]
     if cfg.formation:
         out["formation"] = (x - x[:1]).at[0].set(0.0)  # row 0 is the leader's own: no bound
@@ -145,7 +151,7 @@ def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
     """The positions and velocities (C, T, d) at steps 1..T with no force: the initial
     states' part of every row (the forced part is the variables')."""
     d = cfg.dim
-    phi, _ = _response(cfg)
+    phi, _ = response(cfg)
     p0, v0 = inst.start[:, None, :d], inst.start[:, None, d:]
     return phi[None, 1:, 0, 0, None] * p0 + phi[None, 1:, 0, 1, None] * v0, phi[None, 1:, 1, 1, None] * v0
 
@@ -163,7 +169,8 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
     steps = jnp.arange(1, T + 1)
     on = inst.active[:, None, None]
 
-    # positions: airspace ∩ every box's chosen face ∩ the goal window from the arrival on
+    # positions: airspace ∩ every box's chosen face ∩ the goal window from the arrival on ∩
+    # each waypoint's window at its visit step
     airspace = (jnp.broadcast_to(inst.position_min + margin, (C, T, d)),
                 jnp.broadcast_to(inst.position_max - margin, (C, T, d)))
     lo, hi = jnp.full((C, T, d), -inf), jnp.full((C, T, d), inf)
@@ -185,6 +192,9 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
     tol = lim.goal_tolerance - margin
     lo = jnp.where(holding, jnp.maximum(lo, inst.goal[:, None] - tol), lo)
     hi = jnp.where(holding, jnp.minimum(hi, inst.goal[:, None] + tol), hi)
+    visiting = (inst.waypoint_active[..., None] & (choice.visit[..., None] == steps))[..., None]  # (C, W, T, 1)
+    lo = jnp.maximum(lo, jnp.max(jnp.where(visiting, inst.waypoint[:, :, None] - tol, -inf), 1, initial=-inf))
+    hi = jnp.minimum(hi, jnp.min(jnp.where(visiting, inst.waypoint[:, :, None] + tol, inf), 1, initial=inf))
     placed = lambda lo, hi: (jnp.where(on, lo - free_p, -inf), jnp.where(on, hi - free_p, inf))
     if soft:
         faces, limits = placed(lo, hi), {"position": placed(*airspace)}
@@ -195,7 +205,7 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
     normals = hgon_normals(lim.n_faces)
     along = free_v[..., :2] @ normals.T  # (C, T, H)
     limits["speed"] = (jnp.full(along.shape, -inf), jnp.where(on, lim.v_max - dv - along, inf))
-    slow = (steps[None] < choice.arrival[:, None]) & inst.active[:, None] & (lim.v_min > 0)
+    slow = (steps[None] < choice.min_speed_until[:, None]) & inst.active[:, None] & (lim.v_min > 0)
     chosen = jnp.take_along_axis(along, choice.speed_face[..., None], -1)[..., 0]
     limits["min_speed"] = (jnp.where(slow, lim.v_min + dv - chosen, -inf), jnp.full(chosen.shape, inf))
     H = lim.n_faces
@@ -208,7 +218,7 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
                          jnp.where(on[..., 0], lim.vz_max - dv - free_v[..., 2], inf))
     else:
         limits["control"] = (jnp.full((C, T, d), -inf), jnp.full((C, T, d), inf))
-    i, j = _pairs(C)
+    i, j = vehicle_pairs(C)
     sep = inst.separation + margin
     both = (inst.active[i] & inst.active[j])[:, None, None]
     chosen = both & (choice.separation_face[..., None] // 2 == axis)
@@ -227,7 +237,7 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
 def residual(cfg: RelaxConfig, inst: Instance, choice: Choice, forces: jax.Array) -> jax.Array:
     """() the largest excess of forces (C, T, d) over the rows the choice fixes, without
     the margin (m, m/s or N; <= 0: the choice holds; > 0 for every choice no plan meets)."""
-    _, g = _response(cfg)
+    _, g = response(cfg)
     x = jnp.einsum("ts,csk->ctk", jnp.asarray(g[1:, :, 0], forces.dtype), forces)
     lo, hi = bounds(cfg, inst, choice, 0.0)
     values = _flat(cfg, rows(cfg, x, slowest(cfg, choice, x.dtype)))

@@ -34,7 +34,7 @@ import numpy as np
 from verify.kinematics import hgon
 
 from . import fixed
-from .relax import Instance, RelaxConfig
+from .instance import Instance, RelaxConfig
 
 
 @dataclass(frozen=True)

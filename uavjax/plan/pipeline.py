@@ -16,7 +16,7 @@ from ..sim.safety import Metrics, evaluate
 from ..sim.scenario import Scenario, sample, sample_one
 from ..sim.setup import PlannerConfig, Setup, oracle_of
 from ..sim.tracking import Track, track
-from . import choice, closed_loop, relax
+from . import choice, closed_loop, open_loop
 from .baseline import straight
 
 
@@ -27,8 +27,8 @@ def _choice(cfg, inst, key):
 PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
     "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
-    "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else relax.plan)(setup, *a),
-    "choice": lambda setup, *a: relax.plan(setup, *a, solve=_choice),
+    "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else open_loop.plan)(setup, *a),
+    "choice": lambda setup, *a: open_loop.plan(setup, *a, solve=_choice),
     "oracle": closed_loop.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)
@@ -39,14 +39,14 @@ PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> f
 class Outcome:
     """What one scenario's evaluation produced (leading batch axes when batched);
     reports and track are time-major per scenario, (T+1, I, ...), like Scenario.intruder;
-    planned: what the planner decided (`relax.Planned` for relax, None for straight)."""
+    planned: what the planner decided (`open_loop.Planned` for relax and choice, None for straight)."""
 
     scenario: Scenario
     reports: Reports
     track: Track
     flight: Trajectory
     metrics: Metrics
-    planned: relax.Planned | None = None
+    planned: open_loop.Planned | None = None
 
 
 def run_one(setup: Setup, key, index) -> Outcome:
@@ -113,7 +113,7 @@ def sizes(scenario: Scenario) -> dict:
     }
 
 
-def plan_summary(planned: relax.Planned | None) -> dict:
+def plan_summary(planned: open_loop.Planned | None) -> dict:
     """Per scenario figures of what the planner decided: for relax and oracle, the MILP
     cost and largest constraint violation (m or m/s, on the plan grid) of the plan it
     committed to, and the number of plans made; none for straight."""
