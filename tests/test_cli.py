@@ -145,7 +145,8 @@ ONE_SHORT_TRACK = ("timestamp,icao24,latitude,longitude,altitude,groundspeed,tra
 def test_unusable_recording_is_one_line_of_error(tmp_path, text, capsys):
     path = tmp_path / "rec.csv"
     path.write_text(text)
-    proc = in_process(capsys, "eval", "scenario=replay", f"scenario.recording={path}")
+    # the straight planner: the default's compile (26 s) is not what is tested
+    proc = in_process(capsys, "eval", "scenario=replay", "planner=straight", f"scenario.recording={path}")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert str(path) in proc.stderr
 
