@@ -53,7 +53,7 @@ from ..sim.dynamics import hgon_normals
 from . import fixed, interior
 from .instance import Instance, Relaxed, RelaxConfig
 from .starts import initial, to_force
-from .violations import face_slacks, plan_of, vehicle_pairs, violations
+from .violations import face_slacks, plan_of, vehicle_pairs, violations, waypoint_distances
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ def choice_of(cfg: RelaxConfig, inst: Instance, positions: jax.Array, velocities
     gap = positions[i, 1:] - positions[j, 1:]
     separation_face = jnp.argmax(face_slacks(-gap, gap), -1)
     speed_face = jnp.argmax(velocities[:, 1:, :2] @ hgon_normals(cfg.vehicle.n_faces).T, -1)
-    miss = jnp.max(jnp.abs(positions[:, None, 1:] - inst.waypoint[:, :, None]), -1)  # (C, W, T)
+    miss = waypoint_distances(inst, positions[:, 1:])  # (C, W, T)
     nearest = jnp.argmin(miss, -1) + 1  # (C, W)
     at = lambda x: jnp.take_along_axis(x, nearest[..., None], 1)  # (C, T+1, d) -> (C, W, d)
     heading_for = jnp.sum((inst.waypoint - at(positions)) * at(velocities), -1) > 0

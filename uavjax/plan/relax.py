@@ -36,7 +36,7 @@ from .instance import (STATIC_WEIGHT, Instance, Relaxed, RelaxConfig, config_for
                        stack, take, to_plan)
 from .starts import earliest_arrival, initial, steered, to_force, unforce
 from .violations import (arrival_steps, box_depths, box_excess, box_slacks, plan_of, states_of, vehicle_pairs,
-                         violation, violations)
+                         violation, violations, waypoint_distances)
 
 __all__ = ["STATIC_WEIGHT", "Instance", "Relaxed", "RelaxConfig", "arrival_steps", "box_depths", "box_excess",
            "config_for", "descents", "earliest_arrival", "from_problem", "from_scenario", "initial", "plan_of", "refine",
@@ -76,7 +76,7 @@ def _loss(cfg: RelaxConfig, inst: Instance, w: jax.Array, arrive: jax.Array, mu,
         off = jnp.abs(p - p[:1] - inst.formation[:, None]) - inst.formation_tolerance + form_margin
         pen += jnp.sum((on & inst.formation_on[None, 1:])[..., None] * hinge(off))
     # each waypoint visited at its nearest step, smoothly (3.35)
-    miss = jnp.max(jnp.abs(p[:, None] - inst.waypoint[:, :, None]), -1) - lim.goal_tolerance + m  # (C, W, T)
+    miss = waypoint_distances(inst, p) - lim.goal_tolerance + m  # (C, W, T)
     pen += jnp.sum((on & inst.waypoint_active) * hinge(-_smooth_max(-miss, tau)))
     hold = (on & (steps[None] >= arrive[:, None]))[..., None]
     pen += jnp.sum(hold * hinge(jnp.abs(p - inst.goal[:, None]) - lim.goal_tolerance + m))

@@ -108,11 +108,17 @@ def violations(cfg: RelaxConfig, inst: Instance, states: jax.Array, controls: ja
     return own, jnp.maximum(jnp.max(jnp.stack(coupled)), 0.0)
 
 
+def waypoint_distances(inst: Instance, p: jax.Array) -> jax.Array:
+    """(C, W, K) m the per-axis (Chebyshev) distance of positions p (C, K, d) to each of
+    the vehicle's waypoints."""
+    return jnp.max(jnp.abs(p[:, None] - inst.waypoint[:, :, None]), -1)
+
+
 def waypoint_excess(cfg: RelaxConfig, inst: Instance, p: jax.Array) -> jax.Array:
     """(C,) m by how far each vehicle misses its worst-missed waypoint (thesis 3.35) at
     positions p (C, T, d) of steps 1..T: per waypoint the nearest approach, per axis, less
     the goal tolerance; 0 when every waypoint is visited."""
-    miss = jnp.max(jnp.abs(p[:, None] - inst.waypoint[:, :, None]), -1) - cfg.vehicle.goal_tolerance  # (C, W, T)
+    miss = waypoint_distances(inst, p) - cfg.vehicle.goal_tolerance  # (C, W, T)
     return jnp.max(jnp.where(inst.waypoint_active, jnp.min(miss, -1, initial=jnp.inf), 0.0), -1, initial=0.0)
 
 
