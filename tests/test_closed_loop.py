@@ -1,5 +1,5 @@
-"""The closed loop of planner=relax / oracle against hand-built encounters, the open-loop
-plan, and itself in other batch and chunk sizes."""
+"""The closed loop of planner=choice (the default), relax and the oracles against
+hand-built encounters, the open-loop plan, and itself in other batch and chunk sizes."""
 
 import jax
 import jax.numpy as jnp
@@ -12,50 +12,71 @@ from uavjax.plan.convert import swept, to_problem
 from uavjax.plan.pipeline import eval_chunk, fly_scenario
 from uavjax.plan.instance import take, to_plan
 from uavjax.sim.scenario import Scenario, ScenarioConfig
-from uavjax.sim.setup import PlannerConfig, Setup
+from uavjax.sim.setup import PlannerConfig, Setup, oracle_of
 
 HEAD_ON = ScenarioConfig(dim=2, horizon=100, airspace=(2500.0, 2500.0), n_uavs=(1, 1), n_intruders=(1, 1),
-                         n_boxes=(0, 1), n_popups=(0, 1))
+                         n_boxes=(0, 2), n_popups=(0, 1))
 KEY = jax.random.key(0)
+NO_BOXES = dict(box_lo=np.zeros((2, 2)), box_hi=np.ones((2, 2)), box_active=np.array([False, False]))
+# a corridor 160 m wide along y = 0 from x = -300 to 300: walls to the airspace's edges
+CORRIDOR = dict(box_lo=np.array([[-300.0, 80.0], [-300.0, -1250.0]]), box_hi=np.array([[300.0, 1250.0], [300.0, -80.0]]),
+                box_active=np.array([True, True]))
 
 
-def head_on(intruder_active: bool) -> Scenario:
-    """One UAV flying east along y = 0 and an intruder flying west at 60 m/s along the same
-    line, 4.2 km away at step 0: they meet after ~45 s, beyond the 30-s look-ahead of a
-    plan made at step 0."""
-    t = np.arange(HEAD_ON.horizon + 1.0)
-    intruder = np.stack([3200.0 - 60.0 * t, 0 * t, -60.0 + 0 * t, 0 * t], -1)[:, None]  # (T+1, 1, 4)
+def encounter(intruder: np.ndarray, intruder_active: bool = True, boxes=NO_BOXES) -> Scenario:
+    """One UAV flying east along y = 0 from x = -1000 m at 25 m/s to x = 1000 m, and one
+    intruder on the path intruder (T+1, 4) (x, y, vx, vy)."""
     nothing = np.zeros((1, 2))
     return Scenario(
         uav_start=np.array([[-1000.0, 0.0, 25.0, 0.0]]), uav_goal=np.array([[1000.0, 0.0]]),
         uav_cruise=np.array([25.0]), uav_active=np.array([True]),
-        intruder=intruder, intruder_active=np.array([intruder_active]),
-        box_lo=nothing, box_hi=nothing + 1, box_active=np.array([False]),
+        intruder=intruder[:, None], intruder_active=np.array([intruder_active]), **boxes,
         popup_lo=nothing, popup_hi=nothing + 1, popup_reveal=np.array([0]), popup_active=np.array([False]),
         index=np.array(0))
 
 
+def head_on(intruder_active: bool) -> Scenario:
+    """An intruder flying west at 60 m/s along the UAV's line, 4.2 km away at step 0: they
+    meet after ~45 s, beyond the 30-s look-ahead of a plan made at step 0."""
+    t = np.arange(HEAD_ON.horizon + 1.0)
+    return encounter(np.stack([3200.0 - 60.0 * t, 0 * t, -60.0 + 0 * t, 0 * t], -1), intruder_active)
+
+
+def crossing(at: float) -> Scenario:
+    """The UAV's route runs through a corridor (`CORRIDOR`) that an intruder flying north
+    at 40 m/s along x = 0 crosses at `at` s; its box (the NMAC cylinder, 2σ, the sweep of a
+    plan step) fills the corridor for ~9 s either side. At 30 s no plan can be through
+    before it (1,180 m in 21 s at 35 m/s), so the only safe plan waits behind it; at 45 s
+    the UAV at full speed is through 8 s before it comes, and waiting is later."""
+    t = np.arange(HEAD_ON.horizon + 1.0)
+    return encounter(np.stack([0 * t, 40.0 * (t - at), 0 * t, 40.0 + 0 * t], -1), boxes=CORRIDOR)
+
+
 @pytest.fixture(scope="module")
 def encounters():
-    """planner -> (setup, Outcome of [head-on, the same without its intruder])."""
-    both = jax.tree_util.tree_map(lambda *a: jnp.stack(a), head_on(True), head_on(False))
+    """planner -> (setup, Outcome of [head-on, the same without its intruder, the crossing
+    where the UAV must wait, the one where it must pass ahead]), in float32 as the eval
+    runs (in float64 the first plan of the crossing at 30 s runs into the corridor's wall:
+    docs/models.md, "The closed loop")."""
+    cases = [head_on(True), head_on(False), crossing(30.0), crossing(45.0)]
+    choice = PlannerConfig(name="choice", replan=5.0)
     out = {}
-    # one first plan for all three: the straight line's descent (restarts=1)
-    one = dict(restarts=1, first_restarts=1, iterations=300)
-    for name, planner in {"open": PlannerConfig(name="relax", **one),
-                          "closed": PlannerConfig(name="relax", replan=5.0, **one),
-                          "oracle": PlannerConfig(name="oracle", replan=5.0, **one)}.items():
+    for name, planner in {"open": PlannerConfig(name="choice"), "closed": choice, "oracle": oracle_of(choice, 1.0),
+                          "relax": PlannerConfig(name="relax", replan=5.0, restarts=1, first_restarts=1,
+                                                 iterations=300)}.items():
         setup = Setup(scenario=HEAD_ON, planner=planner)
-        run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
-        out[name] = setup, jax.device_get(run(both, jnp.arange(2)))
+        with jax.enable_x64(False):
+            batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
+            run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
+            out[name] = setup, jax.device_get(run(batch, jnp.arange(len(cases))))
     return out
 
 
 def test_the_closed_loop_avoids_a_head_on_intruder_the_open_loop_plan_cannot_see(encounters):
     nmac = {name: int(out.metrics.nmac[0]) for name, (_, out) in encounters.items()}
-    assert nmac["open"] >= 1 and nmac["closed"] == 0, nmac
+    assert nmac["open"] >= 1 and nmac["closed"] == 0 and nmac["relax"] == 0, nmac
     assert nmac["oracle"] <= nmac["closed"]
-    for name in ("closed", "oracle"):
+    for name in ("closed", "oracle", "relax"):
         out = encounters[name][1]
         assert out.metrics.min_horizontal[0, 0, 0] >= 500 * 0.3048
         assert out.metrics.reached_goal_step[0, 0] >= 0  # and it still arrives
@@ -65,11 +86,22 @@ def test_the_closed_loop_avoids_a_head_on_intruder_the_open_loop_plan_cannot_see
 def test_without_intruders_the_closed_loop_starts_as_the_open_loop_plan_and_only_improves_it(encounters):
     open_, closed = encounters["open"][1], encounters["closed"][1]
     # the same first plan: its first plan step is flown either way
-    np.testing.assert_allclose(closed.flight.controls[1, :, :5], open_.flight.controls[1, :, :5], rtol=1e-9)
+    np.testing.assert_allclose(closed.flight.controls[1, :, :5], open_.flight.controls[1, :, :5], rtol=1e-5)
     assert float(closed.planned.plan.violation[1]) <= float(open_.planned.plan.violation[1]) + 1e-6
     assert int(closed.metrics.reached_goal_step[1, 0]) >= 0
     late = lambda a: a if a >= 0 else 10**6
     assert late(int(closed.planned.plan.arrival_step[1, 0])) <= late(int(open_.planned.plan.arrival_step[1, 0]))
+
+
+def test_the_closed_loop_waits_behind_a_crossing_intruder_or_passes_ahead_of_it(encounters):
+    out = encounters["closed"][1]
+    x = out.flight.states[:, 0, :, 0]  # (cases, T+1) m east
+    crossed = lambda case: int(np.argmax(x[case] >= 0.0))  # the step the UAV is at the intruder's line
+    assert crossed(2) > 30 and crossed(3) < 45, (crossed(2), crossed(3))
+    for case in (2, 3):
+        assert int(out.metrics.nmac[case]) == 0
+        assert float(np.min(out.metrics.box_distance[case])) >= 0.0  # never into the corridor's walls
+        assert int(out.metrics.reached_goal_step[case, 0]) >= 0
 
 
 def test_the_committed_plan_is_the_flight_and_certifies_as_a_plan(encounters):
@@ -106,7 +138,7 @@ def test_true_boxes_sweep_the_intruder_between_plan_steps():
 def test_closed_loop_is_reproducible_whatever_the_chunk():
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1500.0, 1500.0), n_uavs=(1, 2), n_intruders=(0, 2),
                          n_boxes=(0, 1), n_popups=(0, 1))
-    setup = Setup(scenario=cfg, planner=PlannerConfig(name="relax", replan=10.0, replan_iterations=10))
+    setup = Setup(scenario=cfg, planner=PlannerConfig(name="choice", replan=10.0))
     # chunks of one size starting anywhere, as the eval cuts them (one compile)
     whole = jax.device_get(eval_chunk(setup, KEY, 0, 4))
     shifted = jax.device_get(eval_chunk(setup, KEY, 2, 4))

@@ -301,5 +301,11 @@ def test_bad_settings_name_the_field():
         choice.ChoiceConfig(round_iterations=0)
     with pytest.raises(ValueError, match="interior.warm_floor"):
         interior.InteriorConfig(warm_floor=0.0)
-    with pytest.raises(ValueError, match="planner.replan: planner=choice plans once"):
-        PlannerConfig(name="choice", replan=5.0)
+    with pytest.raises(ValueError, match="choice.static_weight: must be >= 1"):
+        choice.ChoiceConfig(static_weight=0.5)
+    with pytest.raises(ValueError, match="choice.replan_starts: must be >= 1"):
+        choice.ChoiceConfig(replan_starts=0)
+    with pytest.raises(ValueError, match="planner.truth: the true intruder paths are planner=choice's"):
+        PlannerConfig(name="relax", replan=5.0, truth=True)
+    with pytest.raises(ValueError, match="planner.replan: planner.truth is a closed loop"):
+        PlannerConfig(name="choice", truth=True)

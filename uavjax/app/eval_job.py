@@ -462,6 +462,7 @@ def summarise(r: dict, setup, n: int, seed: int) -> dict:
         "scenario_family": setup.scenario.family,
         "dim": setup.scenario.dim,
         "planner": setup.planner.name,
+        "loop": loop_of(setup.planner),
         "planner_settings": dataclasses.asdict(setup.planner),
         "uavs": active_uavs,
         "intruders": int(r["n_intruders"].sum()),
@@ -518,10 +519,21 @@ def _weighted_rows(t, w: dict, planner: str) -> None:
               f"{w['paired']} of {w['encounters']} / {w['effective_sample_size']:.0f}")
 
 
+def loop_of(planner) -> str:
+    """Which loop the planner flew, in words: open, or closed and how often it re-planned."""
+    if planner.name == "straight":
+        return "no plan: straight to the goal"
+    if planner.replan or planner.name == "oracle":
+        truth = ", the true intruder paths" if planner.truth or planner.name == "oracle" else ""
+        return f"closed loop: re-planned every {planner.replan:g} s{truth}"
+    return "open loop: one plan at step 0"
+
+
 def print_summary(s: dict, console) -> None:
     from rich.table import Table
 
-    t = Table(title=f"uavjax eval: {s['n_scenarios']} {s['scenario_family']} scenarios, planner {s['planner']}")
+    t = Table(title=f"uavjax eval: {s['n_scenarios']} {s['scenario_family']} scenarios, planner {s['planner']} "
+                    f"({s['loop']})")
     t.add_column("metric")
     t.add_column("value", justify="right")
     pct = lambda a, b: f"{a} ({100 * a / b:.1f} %)" if b else str(a)

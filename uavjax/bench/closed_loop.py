@@ -2,15 +2,17 @@
 
 The default encounter family, the same seed and scenarios for every planner, run through
 the batched pipeline exactly as `uavjax eval` runs it (chunks of `--chunk`): `straight`
-(no avoidance), `relax` open loop (one plan at step 0), `relax` closed loop (re-planned
-every `--replan` s from the current tracks) and `oracle` (the same closed loop with the
-true intruder paths). Per planner: scenarios with an NMAC, UAV-box incursions (static
-boxes and pop-ups once revealed, of the UAV-box pairs; pop-ups revealed inside the UAV's
-braking distance, `Metrics.popup_warning`, count apart as late pop-ups), UAVs arrived,
-scenarios per second. Last line: ratio=<straight NMAC rate / closed-loop NMAC rate> and
-the figures; avoidable: the scenarios with a closed-loop NMAC that the oracle avoided.
+(no avoidance), the planner (`--planner`, default `choice`, the eval's) open loop (one
+plan at step 0), the planner closed loop (re-planned every `--replan` s from the current
+tracks) and the oracle: the same closed loop with the true intruder paths, its look-ahead
+the whole horizon (`setup.oracle_of`; for relax, `planner=oracle`). Per planner: scenarios
+with an NMAC, UAV-box incursions (static boxes and pop-ups once revealed, of the UAV-box
+pairs; pop-ups revealed inside the UAV's braking distance, `Metrics.popup_warning`, count
+apart as late pop-ups), UAVs arrived, scenarios and re-plans per second. Last line:
+ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures; avoidable: the
+scenarios with a closed-loop NMAC that the oracle avoided.
 
-    python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--lookahead 30]
+    python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--planner choice] [--lookahead 30]
         [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50]
         [--replan-restarts 3] [--turn-window 10]
 """
@@ -18,6 +20,7 @@ the figures; avoidable: the scenarios with a closed-loop NMAC that the oracle av
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 
@@ -25,12 +28,13 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=4096, help="scenarios per planner")
     parser.add_argument("--chunk", type=int, default=256)
+    parser.add_argument("--planner", choices=("choice", "relax"), default="choice")
     parser.add_argument("--lookahead", type=float, default=None, help="s (default: the planner's)")
     parser.add_argument("--intruder-box", type=float, default=None, help="m (default: safety's)")
     parser.add_argument("--intruder-box-vertical", type=float, default=None, help="m (default: safety's)")
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
-    parser.add_argument("--replan-iterations", type=int, default=None)
-    parser.add_argument("--replan-restarts", type=int, default=None)
+    parser.add_argument("--replan-iterations", type=int, default=None, help="relax's")
+    parser.add_argument("--replan-restarts", type=int, default=None, help="relax's")
     parser.add_argument("--turn-window", type=float, default=None, help="s: the tracker's turn window (default: its own)")
     args = parser.parse_args(argv)
 
@@ -40,7 +44,8 @@ def main(argv=None):
 
     from uavjax.plan.pipeline import eval_chunk
     from uavjax.sim.safety import SafetyConfig
-    from uavjax.sim.setup import PlannerConfig, Setup
+    from uavjax.sim.scenario import ScenarioConfig
+    from uavjax.sim.setup import PlannerConfig, Setup, oracle_of
     from uavjax.sim.tracking import TrackerConfig
 
     tuning = {k: v for k, v in (("lookahead", args.lookahead), ("replan_iterations", args.replan_iterations),
@@ -48,20 +53,23 @@ def main(argv=None):
     boxes = {k: v for k, v in (("intruder_box", args.intruder_box), ("intruder_box_vertical", args.intruder_box_vertical))
              if v is not None}
     safety = SafetyConfig(**boxes)
+    family = ScenarioConfig()
+    closed = PlannerConfig(name=args.planner, replan=args.replan, **tuning)
     planners = {
         "straight": PlannerConfig(name="straight"),
-        "open": PlannerConfig(name="relax", **tuning),
-        "closed": PlannerConfig(name="relax", replan=args.replan, **tuning),
-        "oracle": PlannerConfig(name="oracle", replan=args.replan, **tuning),
+        "open": PlannerConfig(name=args.planner, **tuning),
+        "closed": closed,
+        # fixed, not the closed loop's: a shorter look-ahead cannot weaken the floor
+        "oracle": dataclasses.replace(oracle_of(closed, family.dt), lookahead=family.horizon * family.dt),
     }
     tracking = TrackerConfig() if args.turn_window is None else TrackerConfig(turn_window=args.turn_window)
     key, chunk = jax.random.key(0), min(args.chunk, args.n)
-    print(f"backend={jax.default_backend()} n={args.n} chunk={chunk} intruder_box={safety.intruder_half(3)} "
+    print(f"backend={jax.default_backend()} planner={args.planner} n={args.n} chunk={chunk} intruder_box={safety.intruder_half(3)} "
           f"tuning={tuning} replan={args.replan} turn_window={tracking.turn_window}")
     rates, nmac = {}, {}
     with Progress() as progress:
         for name, planner in planners.items():
-            setup = Setup(planner=planner, safety=safety, tracking=tracking)
+            setup = Setup(scenario=family, planner=planner, safety=safety, tracking=tracking)
             compiled = eval_chunk.lower(setup, key, 0, chunk, 0).compile()
             task = progress.add_task(name, total=args.n)
             parts = []

@@ -37,6 +37,10 @@ put together, their choice read off again and solved as one LP with
 every constraint hard, at those arrivals, started from those plans (10 steps). Its plan
 is the answer, feasible when it meets every constraint exactly (no margin); an instance
 whose plan does not flies it, reported as infeasible.
+
+In a closed loop (`replan`) a re-plan starts from the last plan, shifted on: one soft
+round from it and from a few fresh paths, each vehicle's best of those and of the shifted
+plan itself flown; no joint solve.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from ..sim.dynamics import hgon_normals
 from . import fixed, interior
 from .instance import Instance, Relaxed, RelaxConfig
 from .starts import initial, to_force
-from .violations import face_slacks, plan_of, vehicle_pairs, violations, waypoint_distances
+from .violations import box_depths, face_slacks, plan_of, vehicle_pairs, violations, waypoint_distances
 
 
 @dataclass(frozen=True)
@@ -67,7 +71,12 @@ class ChoiceConfig:
     soft face or goal window; solver: the interior point of every LP, its `iterations` those
     of a cold start (each start's first round); round_iterations: the Newton steps of every
     later round, warm-started from the round before; hard_iterations: those of the last
-    joint solve, started from the picked plans' positions (the duals cold).
+    joint solve, started from the picked plans' positions (the duals cold);
+    replan_starts: the paths a re-plan (`replan`) starts from: the last plan shifted on and
+    replan_starts - 1 of `starts.initial`'s from the current states; replan_iterations: the
+    Newton steps of its one soft round, started from each path's positions; static_weight:
+    in it, a static box's or revealed pop-up's faces weigh static_weight × soft (an
+    intruder's predicted box may be entered to keep out of them, never the other way).
     """
 
     starts: int = 4
@@ -79,6 +88,9 @@ class ChoiceConfig:
     solver: interior.InteriorConfig = field(default_factory=lambda: interior.InteriorConfig(iterations=10))
     round_iterations: int = 7
     hard_iterations: int = 10
+    replan_starts: int = 3
+    replan_iterations: int = 10
+    static_weight: float = 10.0
 
     @property
     def newton_steps(self) -> int:
@@ -97,7 +109,9 @@ class ChoiceConfig:
             bad("keep", f"must be in [1, starts = {self.starts}]")
         if self.approach_rounds < 1:
             bad("approach_rounds", "must be >= 1")
-        for name in ("round_iterations", "hard_iterations"):
+        if not self.static_weight >= 1:
+            bad("static_weight", "must be >= 1")
+        for name in ("round_iterations", "hard_iterations", "replan_starts", "replan_iterations"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
         if self.earlier_rounds < 0:
@@ -156,6 +170,16 @@ def _reached(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> jax.Arra
     return jnp.where(jnp.any(inside, -1), jnp.argmax(inside, -1) + 1, cfg.horizon).astype(jnp.int32)
 
 
+def _soft_choice(cfg: RelaxConfig, inst: Instance, states: jax.Array, target: jax.Array) -> fixed.Choice:
+    """The choice of a soft round read off paths of states (C, T+1, 2d), at the target
+    arrivals (C,). The minimum speed holds until the path reaches its goal window, not until
+    the target: in the approach, whose target is T, it would keep every vehicle flying
+    until T."""
+    d = cfg.dim
+    c = choice_of(cfg, inst, states[..., :d], states[..., d:], target)
+    return dataclasses.replace(c, min_speed_until=jnp.minimum(target, _reached(cfg, inst, states[..., :d])))
+
+
 def _alone(cfg: RelaxConfig, inst: Instance, positions: jax.Array) -> tuple[RelaxConfig, Instance]:
     """Each vehicle's own instance (leading axis C, one vehicle each) for a round of
     per-vehicle LPs, and their config. Each other vehicle becomes a moving box of
@@ -188,22 +212,15 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
     d, T = cfg.dim, cfg.horizon
     later = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.round_iterations)
 
-    # the minimum speed holds until the path reaches its goal window, not until the target: in
-    # the approach, whose target is T, it would keep every vehicle flying until T
-    def soft_choice(cfg, inst, states, target):
-        c = choice_of(cfg, inst, states[..., :d], states[..., d:], target)
-        until = jnp.minimum(target, _reached(cfg, inst, states[..., :d]))
-        return dataclasses.replace(c, min_speed_until=until)
-
     def joint(solver, states, target, warm):
-        c = soft_choice(cfg, inst, states, target)
+        c = _soft_choice(cfg, inst, states, target)
         return interior.iterate(cfg, solver, inst, c, choice_cfg.pull, choice_cfg.soft, warm)
 
     def alone(solver, states, target, warm):
         own_cfg, own = _alone(cfg, inst, states[..., :d])
 
         def one(i, s, a, w):
-            c = soft_choice(own_cfg, i, s[None], a[None])
+            c = _soft_choice(own_cfg, i, s[None], a[None])
             return interior.iterate(own_cfg, solver, i, c, choice_cfg.pull, choice_cfg.soft, w)
 
         forces, it = jax.vmap(one)(own, states, target, warm)
@@ -268,6 +285,66 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     ok = joint.violation <= 0.0
     held = jnp.sum(jnp.all(own <= 0, -1)) + ok
     return Chosen(joint, ok, chosen, jnp.asarray(own.shape[0] + 1, jnp.int32), held.astype(jnp.int32))
+
+
+def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous: Relaxed, key) -> Chosen:
+    """A re-plan of ONE instance in a closed loop: `previous` is the last plan shifted on,
+    rolled out from the current states (`inst.start`), its arrival on the new plan grid.
+
+    One soft round (the faces, the goal window from one step before that arrival, each
+    vehicle's LP alone) from each of `replan_starts` paths: the shifted plan and fresh
+    paths from the current states (`starts.initial`). Every vehicle's LP sees the others as
+    the midpoint boxes of the SHIFTED plans, on the faces read off them, whatever path it
+    starts from, so that any mix of the candidates' plans stays separated where the shifted
+    plans were. Per vehicle the best of those plans and the shifted plan itself (`rank`:
+    held, earliest, least fuel) is kept, so that a re-plan where nothing changed flies on
+    as planned; a formation's vehicles take one candidate, the best summed."""
+    d, T, C = cfg.dim, cfg.horizon, inst.start.shape[0]
+    arrival = jnp.where(previous.arrival_step < 0, T, previous.arrival_step)
+    target = jnp.clip(arrival - 1, 1, T).astype(jnp.int32)
+    n_fresh = choice_cfg.replan_starts - 1
+    paths = [previous.states[None]]
+    if n_fresh:
+        fresh = initial(dataclasses.replace(cfg, restarts=max(n_fresh, 2)), inst, key)[:n_fresh]
+        paths.append(jax.vmap(lambda w: plan_of(cfg, inst, to_force(cfg, w)).states)(fresh))
+    paths = jnp.concatenate(paths)  # (N, C, T+1, 2d)
+    solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.replan_iterations)
+    lp = partial(interior.iterate, pull=choice_cfg.pull, soft=choice_cfg.soft,
+                 static_soft=choice_cfg.static_weight * choice_cfg.soft)
+
+    if cfg.formation:
+        def candidate(states):
+            c = _soft_choice(cfg, inst, states, target)
+            return lp(cfg, solver, inst, c, primal=(states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1))[0]
+    else:
+        own_cfg, own = _alone(cfg, inst, previous.states[..., :d])
+        n_boxes = inst.box_lo.shape[0] + inst.moving_lo.shape[0]  # the midpoint boxes come after these
+        read = lambda i, s, a: _soft_choice(own_cfg, i, s[None], a[None])
+        pair_faces = jax.vmap(read)(own, previous.states, target).box_face[:, 0, n_boxes:]  # (C, C-1, T)
+
+        def candidate(states):
+            def one(i, s, a, faces):
+                c = read(i, s, a)
+                c = dataclasses.replace(c, box_face=c.box_face.at[:, n_boxes:].set(faces[None]))
+                return lp(own_cfg, solver, i, c, primal=(s[None, 1:, :d] - fixed._free(own_cfg, i)[0]).reshape(-1))[0]
+
+            return jax.vmap(one)(own, states, target, pair_faces)[:, 0]
+
+    plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(jax.vmap(candidate)(paths))
+    controls = jnp.concatenate([previous.controls[None], plans.controls])  # (N+1, C, T, d)
+    states = jnp.concatenate([previous.states[None], plans.states])
+    own = jax.vmap(lambda s, u: violations(cfg, inst, s, u)[0])(states, controls)  # (N+1, C)
+    reached = jnp.concatenate([previous.arrival_step[None], plans.arrival_step])
+    # depth into a static box or revealed pop-up before anything else
+    static = jax.vmap(lambda s: box_depths(cfg, inst, s[:, 1:, :d])[0])(states)  # (N+1, C)
+    score = 1e6 * static + rank(inst, controls, own, jnp.where(reached < 0, T, reached))
+    pick = jnp.broadcast_to(jnp.argmin(jnp.sum(score, 1)), (C,)) if cfg.formation else jnp.argmin(score, 0)
+    joint = plan_of(cfg, inst, controls[pick, jnp.arange(C)])
+    ok = joint.violation <= 0.0
+    arrival = jnp.where(joint.arrival_step < 0, T, joint.arrival_step)
+    chosen = choice_of(cfg, inst, joint.states[..., :d], joint.states[..., d:], arrival)
+    held = jnp.sum(jnp.all(own[1:] <= 0, -1)) + ok
+    return Chosen(joint, ok, chosen, jnp.asarray(paths.shape[0], jnp.int32), held.astype(jnp.int32))
 
 
 @partial(jax.jit, static_argnames=("cfg", "choice_cfg", "chunk"))

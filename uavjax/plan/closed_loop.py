@@ -1,27 +1,32 @@
-"""The closed loop of `planner=relax` and `planner=oracle` (thesis §3.2: re-plan as the
-intruders are sensed), for ONE scenario inside the batched pipeline.
+"""The closed loop of `planner=choice` (the eval's default), `planner=relax` and their
+oracles (thesis §3.2: re-plan as the intruders are sensed), for ONE scenario inside the
+batched pipeline.
 
-Every `planner.replan` seconds the relaxation re-plans the whole remaining mission from
-the UAVs' CURRENT states, against the static boxes, the pop-ups revealed so far and the
-intruders' CURRENT predicted boxes over the look-ahead, warm-started from the previous
-plan shifted by the elapsed plan steps; the first `replan` seconds of each plan are flown.
+Every `planner.replan` seconds the planner re-plans the whole remaining mission from the
+UAVs' CURRENT states, against the static boxes, the pop-ups revealed so far and the
+intruders' CURRENT predicted boxes over the look-ahead, starting from the previous plan
+shifted by the elapsed plan steps (`Loop`: `choice.replan`, or the relaxation warm-started);
+the first `replan` seconds of each plan are flown.
 The plan window always spans the plan horizon T (static shapes): at re-plan k its step j
 is the mission's plan step k + j, and steps past the scenario's end only hold the goal.
 
-`planner=oracle` is the same loop with the TRUE intruder paths as its boxes (perfect
-surveillance: every intruder known from step 0, no 2σ): the floor against which the
-tracked loop's NMACs are the tracker's fault, not the planner's.
+`planner=oracle` (relax) and `planner.truth` (choice) are the same loop with the TRUE
+intruder paths as its boxes (perfect surveillance: every intruder known from step 0, no
+2σ): the floor against which the tracked loop's NMACs are the tracker's fault, not the
+planner's.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from ..sim.dynamics import Trajectory, discretize, rollout
 from ..sim.setup import Setup, plan_horizon, replan_steps
+from . import choice
 from .convert import corner_margin, intruder_boxes, lookahead_steps, swept
 from .instance import Instance, from_scenario
 from .open_loop import Planned, scenario_config
@@ -63,6 +68,61 @@ def true_boxes(setup: Setup, scenario, now, n_steps: int):
     return swept(centre, half, setup.planner.step)
 
 
+class Loop(NamedTuple):
+    """How a closed loop plans ONE instance: first(inst, key) -> (the plan `Relaxed`, the
+    memory of it the next re-plan starts from); again(inst, memory, key) -> the same."""
+
+    first: Callable
+    again: Callable
+
+
+def _relax_loop(setup: Setup, r: int) -> Loop:
+    """The relaxation's loop: the first plan from `first_restarts` guesses; each re-plan
+    from the last plan's w shifted r plan steps on (its last r steps steered to the goal),
+    at the earliest arrivals and its own, and `replan_restarts` - 1 fresh guesses."""
+    pl, first_cfg, warm_cfg = setup.planner, first_config(setup), warm_config(setup)
+
+    def first(inst, key):
+        result, w = refine(first_cfg, inst, initial(first_cfg, inst, key))
+        return result, (w, result.states[:, -1], result.arrival_step)
+
+    def again(inst, memory, key):
+        w, end, arrival = memory
+        tail = jax.vmap(lambda s0, goal: steered(warm_cfg, s0, goal[None], goal, r))(end, inst.goal)
+        w, arrival = jnp.concatenate([w[:, r:], unforce(warm_cfg, tail)], 1), arrival - r
+        earliest = earliest_arrival(warm_cfg, inst)
+        # the previous plan's own arrival (never: as late as the first plan's last candidate)
+        keep = jnp.where(arrival < 0, earliest + max(pl.arrival_offsets), jnp.maximum(arrival, earliest))
+        arrivals = jnp.stack([earliest + k for k in pl.arrival_offsets] + [keep])
+        # the warm start, and fresh guesses from the current states: a gradient cannot turn
+        # a plan head-on into a box to either side of it, a guess on that side can
+        guesses = initial(dataclasses.replace(warm_cfg, restarts=pl.replan_restarts), inst, key)
+        result, w = refine(warm_cfg, inst, jnp.concatenate([w[None], guesses[1:]]), arrivals, incumbent=w)
+        return result, (w, result.states[:, -1], result.arrival_step)
+
+    return Loop(first, again)
+
+
+def _choice_loop(setup: Setup, r: int) -> Loop:
+    """The discrete-choice planner's loop: the first plan is `choice.plan`'s; each re-plan
+    is `choice.replan` from the last plan's forces shifted r plan steps on (its last r steps
+    steered to the goal), rolled out from the current states."""
+    cfg, choice_cfg = scenario_config(setup), choice.ChoiceConfig()
+
+    def first(inst, key):
+        result = choice.plan(cfg, choice_cfg, inst, key).plan
+        return result, (result.controls, result.states[:, -1])
+
+    def again(inst, memory, key):
+        controls, end = memory
+        tail = jax.vmap(lambda s0, goal: steered(cfg, s0, goal[None], goal, r))(end, inst.goal)
+        shifted = plan_of(cfg, inst, jnp.concatenate([controls[:, r:], tail], 1))
+        result = choice.replan(cfg, choice_cfg, inst, shifted, key).plan
+        return result, (result.controls, result.states[:, -1])
+
+    return Loop(first, again)
+
+
 def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Planned]:
     """Fly ONE scenario closed loop: (the flight (C, T+1, 2d) on the scenario grid, what
     the planner committed to). The committed `Planned` is the flown plan on the plan grid
@@ -74,8 +134,9 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     cfg, pl, step = setup.scenario, setup.planner, setup.planner.step
     T, r = plan_horizon(cfg, step), replan_steps(setup)
     L = lookahead_steps(cfg, step, pl.lookahead)
-    oracle = pl.name == "oracle"
-    first_cfg, warm_cfg = first_config(setup), warm_config(setup)
+    oracle = pl.name == "oracle" or pl.truth
+    first_cfg = first_config(setup)
+    loop = (_choice_loop if pl.name == "choice" else _relax_loop)(setup, r)
     model = setup.axis_model()
     seen = jnp.cumsum(received.astype(jnp.int32), 0) > 0  # (T·step+1, I): reported by then
     n_boxes = scenario.box_lo.shape[0]
@@ -101,38 +162,24 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
         lo, hi = inst.moving_lo[:, 1 : r + 1], inst.moving_hi[:, 1 : r + 1]
         return jnp.where(counts, (lo + hi) / 2, ABSENT), jnp.where(counts, (hi - lo) / 2 - margin, 1.0)
 
-    def shifted(w, end, arrival):
-        """The previous plan's w (C, T, d) r steps on, its last r steps steered from its end
-        state `end` (C, 2d) to the goal, and its arrival, r steps earlier."""
-        tail = jax.vmap(lambda s0, goal: steered(warm_cfg, s0, goal[None], goal, r))(end, scenario.uav_goal)
-        return jnp.concatenate([w[:, r:], unforce(warm_cfg, tail)], 1), arrival - r
-
     def replan(carry, i):
-        state, w, end, arrival = carry
+        state, memory = carry
         inst = instance_at(i * r * step, state)
-        w, arrival = shifted(w, end, arrival)
-        earliest = earliest_arrival(warm_cfg, inst)
-        # the previous plan's own arrival (never: as late as the first plan's last candidate)
-        keep = jnp.where(arrival < 0, earliest + max(pl.arrival_offsets), jnp.maximum(arrival, earliest))
-        arrivals = jnp.stack([earliest + k for k in pl.arrival_offsets] + [keep])
-        # the warm start, and fresh guesses from the current states: a gradient cannot turn
-        # a plan head-on into a box to either side of it, a guess on that side can
-        guesses = initial(dataclasses.replace(warm_cfg, restarts=pl.replan_restarts), inst, jax.random.fold_in(key, i))
-        result, w = refine(warm_cfg, inst, jnp.concatenate([w[None], guesses[1:]]), arrivals, incumbent=w)
-        return fly(state, result, w, inst)
+        result, memory = loop.again(inst, memory, jax.random.fold_in(key, i))
+        return fly(state, result, memory, inst)
 
-    def fly(state, result, w, inst):
+    def fly(state, result, memory, inst):
         controls = result.controls[:, :r]
         fine = jnp.repeat(controls, step, axis=1)
         state = jax.vmap(lambda s0, u: rollout(ad, bd, s0, u)[-1])(state, fine)
-        return (state, w, result.states[:, -1], result.arrival_step), (controls, *committed(inst))
+        return (state, memory), (controls, *committed(inst))
 
     ad, bd = discretize(cfg.dim, cfg.dt, cfg.vehicle.mass, cfg.vehicle.damping)
     margin = corner_margin(cfg, setup.safety, step)
     n = -(-T // r)
     inst0 = instance_at(0, scenario.uav_start)
-    result0, w0 = refine(first_cfg, inst0, initial(first_cfg, inst0, key))
-    carry, first = fly(scenario.uav_start, result0, w0, inst0)
+    result0, memory0 = loop.first(inst0, key)
+    carry, first = fly(scenario.uav_start, result0, memory0, inst0)
     _, rest = jax.lax.scan(replan, carry, jnp.arange(1, n))
     joined = [jnp.concatenate([a[None], b]) for a, b in zip(first, rest)]  # (n, C | I, r, d) each
     controls, centre, half = (jnp.moveaxis(a, 0, 1).reshape(a.shape[1], n * r, -1)[:, :T] for a in joined)

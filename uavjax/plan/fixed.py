@@ -159,8 +159,9 @@ def _free(cfg: RelaxConfig, inst: Instance) -> tuple[jax.Array, jax.Array]:
 def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft: bool = False):
     """The rows' bounds for ONE instance and choice, before scaling: lo, hi (m,) on the
     rows, the free response of the initial states already moved to the bounds' side.
-    soft: the box faces and the goal window apart, as a third item (lo, hi) (C·T·d,) on the
-    position rows, and lo, hi without them (the airspace only)."""
+    soft: the box faces and the goal window apart, as a third item (lo, hi, static)
+    (C·T·d,) on the position rows (static: whether a static box's face is among the row's
+    bounds), and lo, hi without them (the airspace only)."""
     lim, d, T, dt = cfg.vehicle, cfg.dim, cfg.horizon, cfg.dt
     C = inst.start.shape[0]
     dv, df = margin / dt, margin * lim.mass / dt**2
@@ -197,7 +198,8 @@ def bounds(cfg: RelaxConfig, inst: Instance, choice: Choice, margin: float, soft
     hi = jnp.minimum(hi, jnp.min(jnp.where(visiting, inst.waypoint[:, :, None] + tol, inf), 1, initial=inf))
     placed = lambda lo, hi: (jnp.where(on, lo - free_p, -inf), jnp.where(on, hi - free_p, inf))
     if soft:
-        faces, limits = placed(lo, hi), {"position": placed(*airspace)}
+        static = jnp.any(picked[:, : inst.box_lo.shape[0]], 1)  # (C, T, d): a static box's face bounds the row
+        faces, limits = placed(lo, hi) + (static,), {"position": placed(*airspace)}
     else:
         limits = {"position": placed(jnp.maximum(lo, airspace[0]), jnp.minimum(hi, airspace[1]))}
 

@@ -143,8 +143,11 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
 
 
 def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
-            soft=None, warm: Iterate | None = None, primal: jax.Array | None = None) -> tuple[jax.Array, Iterate]:
-    """`solve`, and the last primal-dual point; warm: start from the point of an LP of the
+            soft=None, warm: Iterate | None = None, primal: jax.Array | None = None,
+            static_soft=None) -> tuple[jax.Array, Iterate]:
+    """`solve`, and the last primal-dual point; static_soft () 1/m: the weight of the soft
+    position rows a static box's face bounds (default `soft`: boxes of every kind alike);
+    warm: start from the point of an LP of the
     same shape (the same `soft`, another choice or goal), its slacks and duals moved
     `solver.warm_floor` off their bounds, which costs a few Newton steps where a cold start
     costs 15-20 (docs/models.md); primal (n,): start from these variables, the duals cold."""
@@ -176,7 +179,8 @@ def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fi
     goal = (jnp.broadcast_to(inst.goal[:, None], (C, T, d)) - free).reshape(-1)
     near = far = jnp.zeros(m, dtype).at[goal_rows].set(goal)
     if soft is not None:
-        weight = weight.at[position_rows].set(per_vehicle(soft, position_rows))
+        row_weight = soft if static_soft is None else jnp.where(limits[2][2], static_soft, soft)
+        weight = weight.at[position_rows].set(per_vehicle(1.0, position_rows) * row_weight)
         near = near.at[position_rows].set(limits[2][0] * scale[position_rows])
         far = far.at[position_rows].set(limits[2][1] * scale[position_rows])
     quadratic = jnp.zeros(m, dtype).at[control].set(solver.elastic / scale[control] ** 2)

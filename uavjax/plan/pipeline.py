@@ -28,7 +28,8 @@ PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
     "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
     "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else open_loop.plan)(setup, *a),
-    "choice": lambda setup, *a: open_loop.plan(setup, *a, solve=_choice),
+    "choice": lambda setup, *a: closed_loop.plan(setup, *a) if setup.planner.replan else open_loop.plan(
+        setup, *a, solve=_choice),
     "oracle": closed_loop.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)
@@ -89,11 +90,23 @@ def fly_scenario(setup: Setup, scenario: Scenario, key, index) -> Outcome:
     return Outcome(scenario, reports, tracks, flight, metrics, planned)
 
 
+GROUP = 16  # scenarios of a closed loop vmapped as one (see `each`)
+
+
+def each(setup: Setup, fn, scenarios: Scenario):
+    """fn(ONE scenario) over a batch of them (leading axis): one vmap, but a closed loop's
+    in groups of `GROUP` (`jax.lax.map`), whose interior-point iterates stay in the CPU's
+    cache where those of a whole chunk stream from memory at every Newton step."""
+    if not (setup.planner.replan or setup.planner.name == "oracle"):
+        return jax.vmap(fn)(scenarios)
+    return jax.lax.map(fn, scenarios, batch_size=GROUP)
+
+
 def _fly_batch(setup: Setup, key, start, n: int) -> Outcome:
     """`run_one` of scenarios start .. start+n-1, the scenarios sampled as one batch."""
     k_scenario, _ = jax.random.split(key)
     scenarios = sample(k_scenario, setup.scenario, n, start)
-    return jax.vmap(lambda s: fly_scenario(setup, s, key, s.index))(scenarios)
+    return each(setup, lambda s: fly_scenario(setup, s, key, s.index), scenarios)
 
 
 @partial(jax.jit, static_argnames=("setup", "n"))
@@ -136,8 +149,10 @@ def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
     out = _fly_batch(setup, key, start, n)
     keep = jax.tree_util.tree_map(lambda a: a[:n_keep], (out.scenario, out.flight, out.planned))
     summary = plan_summary(out.planned)
-    again = lambda planner: jax.vmap(lambda s: fly_scenario(dataclasses.replace(setup, planner=planner), s, key,
-                                                            s.index).metrics)(out.scenario)
+    def again(planner):
+        other = dataclasses.replace(setup, planner=planner)
+        return each(other, lambda s: fly_scenario(other, s, key, s.index).metrics, out.scenario)
+
     if setup.planner.avoidable:
         summary["oracle_nmac"] = again(oracle_of(setup.planner, setup.scenario.dt)).nmac
     if out.scenario.weight is not None:

@@ -21,14 +21,13 @@ class PlannerConfig:
 
     name: "straight", "relax" (the relaxation, `uavjax.plan.relax`), "choice" (the
     discrete-choice planner, `uavjax.plan.choice`: plans exactly feasible as they come out,
-    open loop only, its own schedule `ChoiceConfig`) or "oracle" (relax with the true
+    its own schedule `ChoiceConfig`) or "oracle" (relax's closed loop with the true
     intruder paths). For relax, choice and oracle: step, the planning time step in
     scenario steps (the plan's forces are held for `step` steps; it must divide the
     horizon); lookahead s, how far ahead the intruders' predicted boxes count (beyond it
     their 2σ is too wide to plan against: re-planning, not a longer prediction, handles
     later encounters); replan s, how often the closed loop re-plans (a multiple of the
-    plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop; the
-    closed loop is relax's only); the relaxation's schedule (see
+    plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop); the relaxation's schedule (see
     `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
@@ -46,6 +45,8 @@ class PlannerConfig:
     before its 2σ: "nmac" (`safety.intruder_box`, `intruder_box_vertical`: the NMAC
     cylinder's) or "well-clear" (the well clear's radius and height, `safety.well_clear_*`:
     with `safety=small_uas`, ASTM F3442's 2,000 ft / 250 ft).
+    truth: planner=choice's closed loop plans against the TRUE intruder paths (perfect
+    surveillance; the oracle of `avoidable`).
     """
 
     name: str = "straight"
@@ -65,6 +66,7 @@ class PlannerConfig:
     prediction_tolerance: float = 0.0
     avoidable: bool = False
     protect: str = "nmac"
+    truth: bool = False
 
     def __post_init__(self):
         def bad(name, reason):
@@ -80,9 +82,10 @@ class PlannerConfig:
             bad("arrival_offsets", "must be non-negative steps")
         if not self.replan >= 0:
             bad("replan", "must be >= 0 s")
-        if self.name == "choice" and self.replan != 0:
-            bad("replan", "planner=choice plans once and flies it open loop (the closed loop re-plans with "
-                          "planner=relax): must be 0")
+        if self.truth and self.name != "choice":
+            bad("truth", "the true intruder paths are planner=choice's closed loop (relax's: planner=oracle)")
+        if self.truth and self.replan == 0:
+            bad("replan", "planner.truth is a closed loop: must be > 0 s")
         if self.name == "oracle" and self.replan == 0:
             bad("replan", "planner=oracle is a closed loop: must be > 0 s")
         for name in ("iterations", "restarts", "replan_iterations", "replan_restarts", "first_restarts"):
@@ -99,14 +102,18 @@ class PlannerConfig:
             bad("prediction_tolerance", "must be >= 0 m")
         if self.protect not in PROTECTED:
             bad("protect", f"must be one of {PROTECTED}")
-        if self.avoidable and self.name == "oracle":
+        if self.avoidable and (self.name == "oracle" or self.truth):
             bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
 
 
 def oracle_of(planner: PlannerConfig, dt: float) -> PlannerConfig:
     """The oracle that says whether `planner`'s NMACs were avoidable: the same settings, the
-    true intruder paths, re-planning every `replan` s (every plan step for an open loop)."""
-    return dataclasses.replace(planner, name="oracle", replan=planner.replan or planner.step * dt, avoidable=False)
+    true intruder paths, re-planning every `replan` s (every plan step for an open loop):
+    `planner.truth` for choice, relax's `planner=oracle` for the others."""
+    replan = planner.replan or planner.step * dt
+    if planner.name == "choice":
+        return dataclasses.replace(planner, truth=True, replan=replan, avoidable=False)
+    return dataclasses.replace(planner, name="oracle", replan=replan, avoidable=False)
 
 
 def replan_steps(setup: "Setup") -> int:
