@@ -28,8 +28,8 @@ PLANNERS = {
     # ONE scenario, its tracks, the report mask and a key -> (flight, what the planner decided)
     "straight": lambda setup, scenario, track_, received, key: (straight(setup.scenario, scenario), None),
     "relax": lambda setup, *a: (closed_loop.plan if setup.planner.replan else open_loop.plan)(setup, *a),
-    "choice": lambda setup, *a: closed_loop.plan(setup, *a) if setup.planner.replan else open_loop.plan(
-        setup, *a, solve=_choice),
+    "choice": lambda setup, *a: (closed_loop.plan(setup, *a) if setup.planner.replan
+                                 else open_loop.plan(setup, *a, solve=_choice)),
     "oracle": closed_loop.plan,
 }
 PLAN_STREAM = 2  # the planner's random stream: key -> fold_in(PLAN_STREAM) -> fold_in(index)

@@ -27,8 +27,8 @@ class PlannerConfig:
     horizon); lookahead s, how far ahead the intruders' predicted boxes count (beyond it
     their 2σ is too wide to plan against: re-planning, not a longer prediction, handles
     later encounters); replan s, how often the closed loop re-plans (a multiple of the
-    plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop); the relaxation's schedule (see
-    `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
+    plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop); the
+    relaxation's schedule (see `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
     re-plan (a warm start needs steps of metres, not the first plan's steps across the route),
     and its replan_restarts: the warm start and replan_restarts - 1 fresh guesses;
