@@ -523,8 +523,8 @@ def loop_of(planner) -> str:
     """Which loop the planner flew, in words: open, or closed and how often it re-planned."""
     if planner.name == "straight":
         return "no plan: straight to the goal"
-    if planner.replan or planner.name == "oracle":
-        truth = ", the true intruder paths" if planner.truth or planner.name == "oracle" else ""
+    if planner.replan:  # an oracle is always a closed loop
+        truth = ", the true intruder paths" if planner.oracle else ""
         return f"closed loop: re-planned every {planner.replan:g} s{truth}"
     return "open loop: one plan at step 0"
 

@@ -134,7 +134,7 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     cfg, pl, step = setup.scenario, setup.planner, setup.planner.step
     T, r = plan_horizon(cfg, step), replan_steps(setup)
     L = lookahead_steps(cfg, step, pl.lookahead)
-    oracle = pl.name == "oracle" or pl.truth
+    oracle = pl.oracle
     first_cfg = first_config(setup)
     loop = (_choice_loop if pl.name == "choice" else _relax_loop)(setup, r)
     model = setup.axis_model()

@@ -97,7 +97,7 @@ def each(setup: Setup, fn, scenarios: Scenario):
     """fn(ONE scenario) over a batch of them (leading axis): one vmap, but a closed loop's
     in groups of `GROUP` (`jax.lax.map`), whose interior-point iterates stay in the CPU's
     cache where those of a whole chunk stream from memory at every Newton step."""
-    if not (setup.planner.replan or setup.planner.name == "oracle"):
+    if not setup.planner.replan:  # open loop or straight (an oracle always re-plans)
         return jax.vmap(fn)(scenarios)
     return jax.lax.map(fn, scenarios, batch_size=GROUP)
 

@@ -102,8 +102,13 @@ class PlannerConfig:
             bad("prediction_tolerance", "must be >= 0 m")
         if self.protect not in PROTECTED:
             bad("protect", f"must be one of {PROTECTED}")
-        if self.avoidable and (self.name == "oracle" or self.truth):
+        if self.avoidable and self.oracle:
             bad("avoidable", "the oracle is what avoidable is measured against: planner=relax or straight")
+
+    @property
+    def oracle(self) -> bool:
+        """Whether it plans against the TRUE intruder paths (`planner=oracle`, `truth`)."""
+        return self.name == "oracle" or self.truth
 
 
 def oracle_of(planner: PlannerConfig, dt: float) -> PlannerConfig:
