@@ -85,8 +85,10 @@ def test_the_closed_loop_avoids_a_head_on_intruder_the_open_loop_plan_cannot_see
 
 def test_without_intruders_the_closed_loop_starts_as_the_open_loop_plan_and_only_improves_it(encounters):
     open_, closed = encounters["open"][1], encounters["closed"][1]
-    # the same first plan: its first plan step is flown either way
-    np.testing.assert_allclose(closed.flight.controls[1, :, :5], open_.flight.controls[1, :, :5], rtol=1e-5)
+    # the same first plan but for the open loop's last joint solve, which the closed loop's
+    # first plan skips where its vehicles' plans already hold (`choice.plan(polish=False)`):
+    # its first plan step is flown either way, within 0.05 N
+    np.testing.assert_allclose(closed.flight.controls[1, :, :5], open_.flight.controls[1, :, :5], atol=0.05)
     assert float(closed.planned.plan.violation[1]) <= float(open_.planned.plan.violation[1]) + 1e-6
     assert int(closed.metrics.reached_goal_step[1, 0]) >= 0
     late = lambda a: a if a >= 0 else 10**6

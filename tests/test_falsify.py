@@ -226,9 +226,10 @@ def test_bad_falsify_settings_are_one_line_errors(capsys, monkeypatch):
 
     monkeypatch.setattr("sys.argv", ["uavjax", "falsify"])
     for override, field in (("falsify.failure=crash", "falsify.failure"), ("falsify.starts=0", "falsify.starts"),
-                            ("falsify.search=[wind]", "falsify.search"), ("scenario=replay", "scenario.family")):
+                            ("falsify.search=[wind]", "falsify.search"), ("scenario=replay", "scenario.family"),
+                            ("falsify.gradient=full planner=choice", "falsify.gradient")):
         with pytest.raises(SystemExit) as e:
-            _precheck([override], "falsify")
+            _precheck(override.split(), "falsify")
         assert e.value.code == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("uavjax falsify: error:") and field in err and "\n" not in err, err

@@ -451,4 +451,7 @@ def falsify_settings(cfg):
         fail(str(e).splitlines()[0])
     if cfg.scenario.family != "encounter":
         fail(f"scenario.family: falsify searches the encounter family's draws, got {cfg.scenario.family!r}")
+    if fcfg.gradient == "full" and cfg.planner.name == "choice":
+        fail("falsify.gradient: 'full' cannot differentiate planner=choice (its LPs are solved only where "
+             "needed, in a while_loop, which has no reverse-mode derivative); use falsify.gradient=frozen")
     return fcfg

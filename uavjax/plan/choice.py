@@ -40,7 +40,8 @@ whose plan does not flies it, reported as infeasible.
 
 In a closed loop (`replan`) a re-plan starts from the last plan, shifted on: one soft
 round from it and from a few fresh paths, each vehicle's best of those and of the shifted
-plan itself flown; no joint solve.
+plan itself flown; no joint solve. A padding vehicle's LPs are never solved, nor those
+that cannot change a re-plan (`compaction`).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..sim.dynamics import hgon_normals
-from . import fixed, interior
+from . import compaction, fixed, interior
 from .instance import Instance, Relaxed, RelaxConfig
 from .starts import initial, to_force
 from .violations import box_depths, face_slacks, plan_of, vehicle_pairs, violations, waypoint_distances
@@ -120,6 +121,9 @@ class ChoiceConfig:
             bad("pull", "must be > 0 (1/m)")
         if not self.soft > self.pull * 10:
             bad("soft", "must exceed 10 x pull (1/m), or the pull outweighs the faces")
+
+
+LP_CHUNK = 32  # vehicle LPs solved at a time (`compaction.map_where`)
 
 
 @jax.tree_util.register_dataclass
@@ -223,7 +227,13 @@ def _rounds(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, states: 
             c = _soft_choice(own_cfg, i, s[None], a[None])
             return interior.iterate(own_cfg, solver, i, c, choice_cfg.pull, choice_cfg.soft, w)
 
-        forces, it = jax.vmap(one)(own, states, target, warm)
+        # a padding vehicle's LP is not solved (`compaction`): no forces, its point kept
+        args = (own, states, target, warm)
+        shape = jax.eval_shape(lambda *a: jax.vmap(one)(*a), *args)
+        fallback = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+        if warm is not None:
+            fallback = (fallback[0], warm)
+        forces, it = compaction.map_where(one, inst.active, fallback, args, chunk=LP_CHUNK)
         return forces[:, 0], it
 
     lp = joint if cfg.formation else alone
@@ -265,8 +275,11 @@ def rank(inst: Instance, controls: jax.Array, own: jax.Array, arrival: jax.Array
     return jnp.where(own <= 0, 0.0, 1e4 + own) + arrival + inst.fuel_weight * fuel
 
 
-def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Chosen:
-    """The planner's best plan for ONE instance (see the module docstring)."""
+def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key, polish: bool = True) -> Chosen:
+    """The planner's best plan for ONE instance (see the module docstring). polish=False
+    (a closed loop's first plan, which the next re-plan starts from): where the vehicles'
+    picked plans already meet every constraint together, they are the plan, and the joint
+    solve (a quarter of a fresh plan's time) runs only where they do not."""
     d = cfg.dim
     C = inst.start.shape[0]
     short = dataclasses.replace(cfg, restarts=choice_cfg.starts)
@@ -276,12 +289,19 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key) -> Cho
     # per vehicle, but a formation's vehicles from one plan: each other's plans were solved as one
     pick = jnp.broadcast_to(jnp.argmin(jnp.sum(score, 1)), (C,)) if cfg.formation else jnp.argmin(score, 0)
     vehicles = jnp.arange(C)
-    states, arrival = states[pick, vehicles], arrival[pick, vehicles]
+    states, arrival, picked = states[pick, vehicles], arrival[pick, vehicles], controls[pick, vehicles]
     # all together, every constraint hard, at those arrivals
     chosen = choice_of(cfg, inst, states[..., :d], states[..., d:], arrival)
     primal = (states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1)
     hard = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.hard_iterations)
-    joint = plan_of(cfg, inst, interior.iterate(cfg, hard, inst, chosen, primal=primal)[0])
+    solve = lambda inst, chosen, primal: interior.iterate(cfg, hard, inst, chosen, primal=primal)[0]
+    if polish:
+        forces = solve(inst, chosen, primal)
+    else:
+        needed = plan_of(cfg, inst, picked).violation > 0
+        one = lambda a: jax.tree_util.tree_map(lambda x: x[None], a)
+        forces = compaction.map_where(solve, one(needed), one(picked), one((inst, chosen, primal)), chunk=4)[0]
+    joint = plan_of(cfg, inst, forces)
     ok = joint.violation <= 0.0
     held = jnp.sum(jnp.all(own <= 0, -1)) + ok
     return Chosen(joint, ok, chosen, jnp.asarray(own.shape[0] + 1, jnp.int32), held.astype(jnp.int32))
@@ -298,7 +318,10 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
     starts from, so that any mix of the candidates' plans stays separated where the shifted
     plans were. Per vehicle the best of those plans and the shifted plan itself (`rank`:
     held, earliest, least fuel) is kept, so that a re-plan where nothing changed flies on
-    as planned; a formation's vehicles take one candidate, the best summed."""
+    as planned; a formation's vehicles take one candidate, the best summed. Only the LPs
+    that can change the plan are solved (`compaction.map_where`): none for a vehicle that
+    is padding or has arrived and holds, the one from the shifted plan for a vehicle whose
+    shifted plan holds, all of them for the others."""
     d, T, C = cfg.dim, cfg.horizon, inst.start.shape[0]
     arrival = jnp.where(previous.arrival_step < 0, T, previous.arrival_step)
     target = jnp.clip(arrival - 1, 1, T).astype(jnp.int32)
@@ -316,21 +339,33 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
         def candidate(states):
             c = _soft_choice(cfg, inst, states, target)
             return lp(cfg, solver, inst, c, primal=(states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1))[0]
+
+        candidates = jax.vmap(candidate)(paths)
     else:
         own_cfg, own = _alone(cfg, inst, previous.states[..., :d])
         n_boxes = inst.box_lo.shape[0] + inst.moving_lo.shape[0]  # the midpoint boxes come after these
         read = lambda i, s, a: _soft_choice(own_cfg, i, s[None], a[None])
         pair_faces = jax.vmap(read)(own, previous.states, target).box_face[:, 0, n_boxes:]  # (C, C-1, T)
 
-        def candidate(states):
-            def one(i, s, a, faces):
-                c = read(i, s, a)
-                c = dataclasses.replace(c, box_face=c.box_face.at[:, n_boxes:].set(faces[None]))
-                return lp(own_cfg, solver, i, c, primal=(s[None, 1:, :d] - fixed._free(own_cfg, i)[0]).reshape(-1))[0]
+        def one(i, s, a, faces):
+            c = read(i, s, a)
+            c = dataclasses.replace(c, box_face=c.box_face.at[:, n_boxes:].set(faces[None]))
+            return lp(own_cfg, solver, i, c, primal=(s[None, 1:, :d] - fixed._free(own_cfg, i)[0]).reshape(-1))[0][0]
 
-            return jax.vmap(one)(own, states, target, pair_faces)[:, 0]
-
-    plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(jax.vmap(candidate)(paths))
+        # only the LPs that can change the plan are solved (`compaction`): a vehicle that is
+        # padding, or has arrived and holds, flies on as planned, and one whose shifted plan
+        # holds is only pulled earlier from it (fresh paths won 6 % of those, measured);
+        # two thirds of a closed loop's vehicle slots need no LP
+        holds = violations(cfg, inst, previous.states, previous.controls)[0] <= 0  # boxes included
+        flying = inst.active & ~((previous.arrival_step == 0) & holds)  # (C,)
+        N = paths.shape[0]
+        needed = jnp.concatenate([flying[None], jnp.broadcast_to(flying & ~holds, (N - 1, C))]).reshape(-1)
+        slots = lambda a: jnp.broadcast_to(a, (N,) + a.shape).reshape((N * C,) + a.shape[1:])
+        args = (jax.tree_util.tree_map(slots, own), paths.reshape((N * C,) + paths.shape[2:]), slots(target),
+                slots(pair_faces))
+        forces = compaction.map_where(one, needed, slots(previous.controls), args, chunk=LP_CHUNK)
+        candidates = forces.reshape((N,) + previous.controls.shape)
+    plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(candidates)
     controls = jnp.concatenate([previous.controls[None], plans.controls])  # (N+1, C, T, d)
     states = jnp.concatenate([previous.states[None], plans.states])
     own = jax.vmap(lambda s, u: violations(cfg, inst, s, u)[0])(states, controls)  # (N+1, C)

@@ -110,7 +110,7 @@ def _choice_loop(setup: Setup, r: int) -> Loop:
     cfg, choice_cfg = scenario_config(setup), choice.ChoiceConfig()
 
     def first(inst, key):
-        result = choice.plan(cfg, choice_cfg, inst, key).plan
+        result = choice.plan(cfg, choice_cfg, inst, key, polish=False).plan
         return result, (result.controls, result.states[:, -1])
 
     def again(inst, memory, key):
