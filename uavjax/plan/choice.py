@@ -334,6 +334,7 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
     solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.replan_iterations)
     lp = partial(interior.iterate, pull=choice_cfg.pull, soft=choice_cfg.soft,
                  static_soft=choice_cfg.static_weight * choice_cfg.soft)
+    own_before = violations(cfg, inst, previous.states, previous.controls)[0]  # (C,) boxes included
 
     if cfg.formation:
         def candidate(states):
@@ -356,7 +357,7 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
         # padding, or has arrived and holds, flies on as planned, and one whose shifted plan
         # holds is only pulled earlier from it (fresh paths won 6 % of those, measured);
         # two thirds of a closed loop's vehicle slots need no LP
-        holds = violations(cfg, inst, previous.states, previous.controls)[0] <= 0  # boxes included
+        holds = own_before <= 0
         flying = inst.active & ~((previous.arrival_step == 0) & holds)  # (C,)
         N = paths.shape[0]
         needed = jnp.concatenate([flying[None], jnp.broadcast_to(flying & ~holds, (N - 1, C))]).reshape(-1)
@@ -368,7 +369,8 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
     plans = jax.vmap(lambda f: plan_of(cfg, inst, f))(candidates)
     controls = jnp.concatenate([previous.controls[None], plans.controls])  # (N+1, C, T, d)
     states = jnp.concatenate([previous.states[None], plans.states])
-    own = jax.vmap(lambda s, u: violations(cfg, inst, s, u)[0])(states, controls)  # (N+1, C)
+    own = jnp.concatenate([own_before[None], jax.vmap(lambda s, u: violations(cfg, inst, s, u)[0])(
+        plans.states, plans.controls)])  # (N+1, C)
     reached = jnp.concatenate([previous.arrival_step[None], plans.arrival_step])
     # depth into a static box or revealed pop-up before anything else
     static = jax.vmap(lambda s: box_depths(cfg, inst, s[:, 1:, :d])[0])(states)  # (N+1, C)
