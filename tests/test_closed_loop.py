@@ -57,7 +57,8 @@ def encounters():
     """planner -> (setup, Outcome of [head-on, the same without its intruder, the crossing
     where the UAV must wait, the one where it must pass ahead]), in float32 as the eval
     runs (in float64 the first plan of the crossing at 30 s runs into the corridor's wall:
-    docs/models.md, "The closed loop")."""
+    docs/models.md, "The closed loop"); "reordered": the closed loop's run of the same
+    scenarios in another order (the same compiled function) and that order."""
     cases = [head_on(True), head_on(False), crossing(30.0), crossing(45.0)]
     choice = PlannerConfig(name="choice", replan=5.0)
     out = {}
@@ -69,11 +70,15 @@ def encounters():
             batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
             run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
             out[name] = setup, jax.device_get(run(batch, jnp.arange(len(cases))))
+            if name == "closed":
+                order = np.array([2, 0, 3, 1])
+                reordered = jax.tree_util.tree_map(lambda a: a[order], batch)
+                out["reordered"] = order, jax.device_get(run(reordered, jnp.asarray(order)))
     return out
 
 
 def test_the_closed_loop_avoids_a_head_on_intruder_the_open_loop_plan_cannot_see(encounters):
-    nmac = {name: int(out.metrics.nmac[0]) for name, (_, out) in encounters.items()}
+    nmac = {name: int(encounters[name][1].metrics.nmac[0]) for name in ("open", "closed", "oracle", "relax")}
     assert nmac["open"] >= 1 and nmac["closed"] == 0 and nmac["relax"] == 0, nmac
     assert nmac["oracle"] <= nmac["closed"]
     for name in ("closed", "oracle", "relax"):
@@ -137,16 +142,13 @@ def test_true_boxes_sweep_the_intruder_between_plan_steps():
     np.testing.assert_allclose(np.asarray(h)[0, :, 0], [1.5, 2.0, 1.5])
 
 
-def test_closed_loop_is_reproducible_whatever_the_chunk():
-    cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1500.0, 1500.0), n_uavs=(1, 2), n_intruders=(0, 2),
-                         n_boxes=(0, 1), n_popups=(0, 1))
-    setup = Setup(scenario=cfg, planner=PlannerConfig(name="choice", replan=10.0))
-    # chunks of one size starting anywhere, as the eval cuts them (one compile)
-    whole = jax.device_get(eval_chunk(setup, KEY, 0, 4))
-    shifted = jax.device_get(eval_chunk(setup, KEY, 2, 4))
-    for a, b in zip(jax.tree_util.tree_leaves(whole[:3]), jax.tree_util.tree_leaves(shifted[:3])):
-        np.testing.assert_allclose(np.asarray(a)[2:], np.asarray(b)[:2], rtol=1e-5, atol=1e-4)
-    assert np.all(whole[2]["replans"] == 4)  # 40 s, every 10 s
+def test_closed_loop_is_reproducible_whatever_its_place_in_the_batch(encounters):
+    """A scenario's flight does not depend on its neighbours, though a batch's re-plans share
+    one list of the LPs they need (`compaction.map_where`)."""
+    order, reordered = encounters["reordered"]
+    whole = encounters["closed"][1]
+    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(reordered)):
+        np.testing.assert_allclose(np.asarray(a)[order], np.asarray(b), rtol=1e-5, atol=1e-4)
 
 
 def test_bad_replan_settings_name_the_field():

@@ -23,7 +23,7 @@ infeasible choice is never returned as a plan.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -127,17 +127,16 @@ def _dense(cfg: RelaxConfig, C: int, slowest=None) -> np.ndarray:
     n = C * cfg.horizon * cfg.dim
     if slowest is None:
         slowest = np.broadcast_to(hgon(cfg.vehicle.n_faces)[0], (C, cfg.horizon, 2))
-    with jax.ensure_compile_time_eval():
-        return np.asarray(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim), slowest)))(
-            jnp.zeros(n, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)), np.float64)
+    jacobian = jax.jit(jax.jacfwd(lambda x: _flat(cfg, rows(cfg, x.reshape(C, cfg.horizon, cfg.dim), slowest))))
+    with jax.ensure_compile_time_eval():  # one compiled call (op by op, it took seconds inside a trace)
+        return np.asarray(jacobian(jnp.zeros(n, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)), np.float64)
 
 
 @lru_cache(maxsize=32)
 def layout(cfg: RelaxConfig, C: int) -> Layout:
     """The LP's rows for C vehicles of `cfg`'s shape: scale, force map, blocks (numpy, built once)."""
-    with jax.ensure_compile_time_eval():
-        shapes = {k: v.shape for k, v in rows(cfg, jnp.zeros((C, cfg.horizon, cfg.dim)),
-                                               jnp.zeros((C, cfg.horizon, 2))).items()}
+    shapes = {k: v.shape for k, v in jax.eval_shape(partial(rows, cfg), jax.ShapeDtypeStruct((C, cfg.horizon, cfg.dim), float),
+                                                     jax.ShapeDtypeStruct((C, cfg.horizon, 2), float)).items()}
     norm = np.linalg.norm(_dense(cfg, C), axis=1)
     scale = np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
     blocks, start = {}, 0

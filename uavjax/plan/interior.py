@@ -25,6 +25,7 @@ fraction 0.99 to the boundary; an infeasible choice never converges, and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -142,6 +143,9 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
     return iterate(cfg, solver, inst, choice, pull, soft)[0]
 
 
+# jitted so that the LPs of one shape, solved at several places of a plan (every round, path
+# and re-plan), are traced once: tracing them again was half of a closed loop's compile
+@partial(jax.jit, static_argnames=("cfg", "solver"))
 def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
             soft=None, warm: Iterate | None = None, primal: jax.Array | None = None,
             static_soft=None) -> tuple[jax.Array, Iterate]:
