@@ -1,7 +1,7 @@
 """Regenerates docs/eval.png, the README's picture: the eval figure of a `make run`
 (`uavjax eval` with its defaults, seed 0), so the picture is what a newcomer's first run
 draws. Run from the repository root: python scripts/make_readme_figure.py [OVERRIDES]
-(extra Hydra overrides go to `uavjax eval`; the default takes ~2 minutes on 2 cores)."""
+(extra Hydra overrides go to `uavjax eval`; the default takes 6-7 minutes on 2 cores)."""
 
 import shutil
 import subprocess
