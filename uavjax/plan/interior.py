@@ -144,7 +144,7 @@ def solve(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixe
 
 
 # jitted so that the LPs of one shape, solved at several places of a plan (every round, path
-# and re-plan), are traced once: tracing them again was half of a closed loop's compile
+# and re-plan), are traced once: tracing each call anew was a quarter of a closed loop's lowering
 @partial(jax.jit, static_argnames=("cfg", "solver"))
 def iterate(cfg: RelaxConfig, solver: InteriorConfig, inst: Instance, choice: fixed.Choice, pull=0.0,
             soft=None, warm: Iterate | None = None, primal: jax.Array | None = None,
