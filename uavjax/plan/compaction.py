@@ -53,6 +53,7 @@ def map_where(fn: Callable, needed: jax.Array, fallback: Any, args: tuple, chunk
 def _compacted(fn, chunk, needed, fallback, args):
     needed, fallback, args = jax.tree_util.tree_map(jnp.asarray, (needed, fallback, args))
     K = needed.shape[0]
+    chunk = max(1, min(chunk, K))  # a chunk wider than the slots would solve padding only
     n_chunks = -(-K // chunk)
     # the needed slots first, in their order; the tail padded with K (out of range: dropped)
     order = jnp.argsort(~needed, stable=True)
