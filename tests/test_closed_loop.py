@@ -52,14 +52,23 @@ def crossing(at: float) -> Scenario:
     return encounter(np.stack([0 * t, 40.0 * (t - at), 0 * t, 40.0 + 0 * t], -1), boxes=CORRIDOR)
 
 
+def across_the_goal_after_the_end(at: float = 115.0) -> Scenario:
+    """An intruder flying north at 40 m/s through the UAV's goal at `at` s, after the
+    mission's end (100 s): its predicted boxes cross the goal only in the plan window's
+    steps past the end, which are never flown."""
+    t = np.arange(HEAD_ON.horizon + 1.0)
+    return encounter(np.stack([1000.0 + 0 * t, 40.0 * (t - at), 0 * t, 40.0 + 0 * t], -1))
+
+
 @pytest.fixture(scope="module")
 def encounters():
     """planner -> (setup, Outcome of [head-on, the same without its intruder, the crossing
-    where the UAV must wait, the one where it must pass ahead]), in float32 as the eval
+    where the UAV must wait, the one where it must pass ahead, an intruder across the goal
+    after the mission's end]), in float32 as the eval
     runs (in float64 the first plan of the crossing at 30 s runs into the corridor's wall:
     docs/models.md, "The closed loop"); "reordered": the closed loop's run of the same
     scenarios in another order (the same compiled function) and that order."""
-    cases = [head_on(True), head_on(False), crossing(30.0), crossing(45.0)]
+    cases = [head_on(True), head_on(False), crossing(30.0), crossing(45.0), across_the_goal_after_the_end()]
     choice = PlannerConfig(name="choice", replan=5.0)
     out = {}
     for name, planner in {"open": PlannerConfig(name="choice"), "closed": choice, "oracle": oracle_of(choice, 1.0),
@@ -71,7 +80,7 @@ def encounters():
             run = jax.jit(jax.vmap(lambda s, i: fly_scenario(setup, s, KEY, i)))
             out[name] = setup, jax.device_get(run(batch, jnp.arange(len(cases))))
             if name == "closed":
-                order = np.array([2, 0, 3, 1])
+                order = np.array([2, 0, 4, 3, 1])
                 reordered = jax.tree_util.tree_map(lambda a: a[order], batch)
                 out["reordered"] = order, jax.device_get(run(reordered, jnp.asarray(order)))
     return out
@@ -109,6 +118,13 @@ def test_the_closed_loop_waits_behind_a_crossing_intruder_or_passes_ahead_of_it(
         assert int(out.metrics.nmac[case]) == 0
         assert float(np.min(out.metrics.box_distance[case])) >= 0.0  # never into the corridor's walls
         assert int(out.metrics.reached_goal_step[case, 0]) >= 0
+
+
+def test_an_intruder_predicted_across_the_goal_after_the_end_does_not_move_a_uav_that_arrived(encounters):
+    out = encounters["closed"][1]
+    arrival = int(out.metrics.reached_goal_step[4, 0])
+    off = np.linalg.norm(out.flight.states[4, 0, arrival:, :2] - np.array([1000.0, 0.0]), axis=-1)
+    assert arrival >= 0 and np.max(off) <= HEAD_ON.vehicle.goal_tolerance, (arrival, np.max(off))
 
 
 def test_the_committed_plan_is_the_flight_and_certifies_as_a_plan(encounters):
@@ -164,6 +180,8 @@ def test_bad_replan_settings_name_the_field():
         PlannerConfig(near_term=-1.0)
     with pytest.raises(ValueError, match="planner.prediction_tolerance: must be >= 0 m"):
         PlannerConfig(prediction_tolerance=-1.0)
+    with pytest.raises(ValueError, match="planner.prediction_growth: must be >= 0 s"):
+        PlannerConfig(prediction_growth=-1.0)
 
 
 def test_avoidable_flies_the_oracle_on_the_same_encounters():

@@ -194,6 +194,10 @@ def test_imm_boxes_hold_a_turning_intruder_and_stay_narrow_for_a_straight_one():
     mean, sigma = imm.ahead(model, est, ahead)
     np.testing.assert_allclose(centre[:, -1], mean[now], rtol=1e-9)
     np.testing.assert_allclose(size[:, -1], half + 2 * sigma[now], rtol=1e-9)
+    # held beyond 10 steps (`planner.prediction_growth`): the mixture's spread stops there too
+    held = intruder_boxes(model, est, now, ahead, half, growth_steps=10)[1]
+    np.testing.assert_allclose(held[:, 10:], np.broadcast_to(size[:, 10:11], held[:, 10:].shape), rtol=1e-12)
+    assert np.all(size[:, -1] > held[:, -1])
 
 
 def test_eval_with_the_imm_shows_turning_intruders_in_their_turn_probability():

@@ -309,6 +309,25 @@ def test_intruder_boxes_follow_the_turn_and_hold_the_turning_intruder():
     assert inside == {0: False, 10: True}
 
 
+def test_predicted_boxes_hold_their_size_beyond_the_growth_steps():
+    """`planner.prediction_growth`: the same centres, the same sizes up to the growth step,
+    and that step's size from there on, where the σ alone keeps growing."""
+    from uavjax.plan.convert import intruder_boxes
+    from uavjax.sim.adsb import AdsbConfig, sample_reports
+
+    cfg, truth = _turning_intruder(0.0)
+    adsb = AdsbConfig()
+    rep = sample_reports(jax.random.key(1), adsb, cfg.dt, truth)
+    model = axis_models(TrackerConfig(), cfg.dt, adsb.pos_sigma(3), adsb.vel_sigma(3))
+    est = track(TrackerConfig(), model, rep.pos[:, None], rep.vel[:, None], rep.received[:, None])
+    centre, size = intruder_boxes(model, est, 40, 60, 76.2)
+    held_centre, held_size = intruder_boxes(model, est, 40, 60, 76.2, growth_steps=20)
+    np.testing.assert_allclose(held_centre, centre, rtol=1e-12)  # (lo + hi) / 2 of the sweep: to rounding
+    np.testing.assert_allclose(held_size[:, :21], size[:, :21], rtol=1e-12)
+    np.testing.assert_allclose(held_size[:, 21:], np.broadcast_to(size[:, 20:21], held_size[:, 21:].shape), rtol=1e-12)
+    assert np.all(size[:, -1] > size[:, 20] + 10.0)
+
+
 def test_a_negative_turn_window_is_one_clear_error():
     with pytest.raises(ValueError, match="tracking.turn_window"):
         TrackerConfig(turn_window=-1.0)

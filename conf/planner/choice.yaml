@@ -13,5 +13,6 @@ defaults:
 name: choice
 step: 5              # plan step, in scenario steps (must divide scenario.horizon)
 lookahead: 30.0      # s: how far ahead intruder predictions count
+prediction_growth: 0.0  # s: the predicted boxes' 2σ grows this far ahead, then holds (0: all the way)
 margin: 0.5          # m: how far inside each position constraint the plan is made
 replan: 5.0          # s between re-plans (a multiple of the plan step, <= lookahead); 0: open loop

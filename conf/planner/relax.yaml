@@ -10,6 +10,7 @@ defaults:
 name: relax
 step: 5              # plan step, in scenario steps (must divide scenario.horizon)
 lookahead: 30.0      # s: how far ahead intruder predictions count
+prediction_growth: 0.0  # s: the predicted boxes' 2σ grows this far ahead, then holds (0: all the way)
 iterations: 100
 restarts: 2
 learning_rate: 100.0 # m: the first Adam step's displacement at the horizon

@@ -13,6 +13,7 @@ ratio=<straight NMAC rate / closed-loop NMAC rate> and the figures; avoidable: t
 scenarios with a closed-loop NMAC that the oracle avoided.
 
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--planner choice] [--lookahead 30]
+        [--prediction-growth 0]
         [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50]
         [--replan-restarts 3] [--turn-window 10]
 """
@@ -30,6 +31,7 @@ def main(argv=None):
     parser.add_argument("--chunk", type=int, default=256)
     parser.add_argument("--planner", choices=("choice", "relax"), default="choice")
     parser.add_argument("--lookahead", type=float, default=None, help="s (default: the planner's)")
+    parser.add_argument("--prediction-growth", type=float, default=None, help="s: the predicted boxes' 2σ holds beyond")
     parser.add_argument("--intruder-box", type=float, default=None, help="m (default: safety's)")
     parser.add_argument("--intruder-box-vertical", type=float, default=None, help="m (default: safety's)")
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
@@ -48,7 +50,8 @@ def main(argv=None):
     from uavjax.sim.setup import PlannerConfig, Setup, oracle_of
     from uavjax.sim.tracking import TrackerConfig
 
-    tuning = {k: v for k, v in (("lookahead", args.lookahead), ("replan_iterations", args.replan_iterations),
+    tuning = {k: v for k, v in (("lookahead", args.lookahead), ("prediction_growth", args.prediction_growth),
+                                ("replan_iterations", args.replan_iterations),
                                 ("replan_restarts", args.replan_restarts)) if v is not None}
     boxes = {k: v for k, v in (("intruder_box", args.intruder_box), ("intruder_box_vertical", args.intruder_box_vertical))
              if v is not None}

@@ -4,9 +4,10 @@ batched pipeline.
 
 Every `planner.replan` seconds the planner re-plans the whole remaining mission from the
 UAVs' CURRENT states, against the static boxes, the pop-ups revealed so far and the
-intruders' CURRENT predicted boxes over the look-ahead, starting from the previous plan
-shifted by the elapsed plan steps (`Loop`: `choice.replan`, or the relaxation warm-started);
-the first `replan` seconds of each plan are flown.
+intruders' CURRENT predicted boxes over the look-ahead (never past the scenario's end),
+starting from the previous plan shifted by the elapsed plan steps (`Loop`:
+`choice.replan`, or the relaxation warm-started); the first `replan` seconds of each plan
+are flown.
 The plan window always spans the plan horizon T (static shapes): at re-plan k its step j
 is the mission's plan step k + j, and steps past the scenario's end only hold the goal.
 
@@ -148,12 +149,15 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
             boxes, known = true_boxes(setup, scenario, now, cfg.horizon), scenario.intruder_active
         else:
             boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.intruder_half(), every=step,
-                                   turn_steps=setup.tracking.turn_steps(cfg.dt))
+                                   turn_steps=setup.tracking.turn_steps(cfg.dt), growth_steps=setup.growth_steps())
             known = seen[now]
         inst = from_scenario(setup, scenario, boxes, known)
         revealed = scenario.popup_active & (scenario.popup_reveal <= now)
+        # the window's steps past the scenario's end are never flown: an intruder predicted
+        # across a goal after the end must not keep a UAV from arriving
+        until = jnp.minimum(inst.moving_until, (cfg.horizon - now) // step)
         return dataclasses.replace(inst, start=state, box_active=inst.box_active.at[n_boxes:].set(revealed),
-                                   box_from=inst.box_from.at[n_boxes:].set(1))
+                                   box_from=inst.box_from.at[n_boxes:].set(1), moving_until=until)
 
     def committed(inst: Instance):
         """The intruder boxes (centres, half-sizes before the corner margin; (I, r, d) each)

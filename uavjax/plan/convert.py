@@ -21,10 +21,11 @@ from ..sim.tracking import AxisModel, Track, position_sigma, predict, turn_path,
 
 
 def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_size: float, every: int = 1,
-                   turn_steps: int = 0):
+                   turn_steps: int = 0, growth_steps: int = 0):
     """Predicted intruder boxes from the estimate at `step` (thesis 3.34), on a plan grid
     of `every` steps; with `turn_steps` > 0 the centres follow the turn the track shows
-    over that many steps (`tracking.turn_path`; the σ stays the model's).
+    over that many steps (`tracking.turn_path`; the σ stays the model's); with
+    `growth_steps` > 0 the σ grows that many steps ahead and holds its size beyond.
 
     track_: (T+1, I, ...) one scenario's tracks. Returns, at steps step, step + every, ...,
     step + n_steps, the centres (I, n_steps/every + 1, d) m and half-sizes (same shape) m:
@@ -37,14 +38,22 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
         raise ValueError("intruder_boxes: the track needs its covariance history (keep_cov=True)")
     if track_.mode_probability is not None:  # an IMM track: its modes' mixture (`imm.forecast`)
         centre, sigma = imm.forecast(model, track_, step, n_steps)
-        return swept(centre, jnp.asarray(half_size) + 2.0 * sigma, every)
+        return swept(centre, jnp.asarray(half_size) + 2.0 * held(sigma, growth_steps), every)
     mean, cov = track_.mean[step], track_.cov[step]
     means, covs = jax.vmap(lambda m, c: predict(model, m, c, n_steps))(mean, cov)
-    centre, half = means[..., 0], jnp.asarray(half_size) + 2.0 * position_sigma(covs)
+    centre, half = means[..., 0], jnp.asarray(half_size) + 2.0 * held(position_sigma(covs), growth_steps)
     if turn_steps:
         omega = turn_rates(track_, turn_steps, model.dt)[step]
         centre = jnp.moveaxis(turn_path(track_.position[step], track_.velocity[step], omega, n_steps, model.dt), 0, 1)
     return swept(centre, half, every)
+
+
+def held(sigma, growth_steps: int):
+    """σ (I, n+1, d) per step ahead, held at its value `growth_steps` ahead from there on
+    (0, or past the last step: as it is)."""
+    if not 0 < growth_steps < sigma.shape[1] - 1:
+        return sigma
+    return jnp.where(jnp.arange(sigma.shape[1])[:, None] > growth_steps, sigma[:, growth_steps : growth_steps + 1], sigma)
 
 
 def swept(centre, half, every: int):

@@ -60,7 +60,7 @@ def plan(setup: Setup, scenario, track_, received, key, solve=None) -> tuple[Tra
     through the plan's states)."""
     cfg, step = setup.scenario, setup.planner.step
     boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.intruder_half(), every=step,
-                           turn_steps=setup.tracking.turn_steps(cfg.dt))
+                           turn_steps=setup.tracking.turn_steps(cfg.dt), growth_steps=setup.growth_steps())
     known = received[0]
     inst = from_scenario(setup, scenario, boxes, known)
     result = (solve or relax)(scenario_config(setup), inst, key)

@@ -26,7 +26,10 @@ class PlannerConfig:
     scenario steps (the plan's forces are held for `step` steps; it must divide the
     horizon); lookahead s, how far ahead the intruders' predicted boxes count (beyond it
     their 2σ is too wide to plan against: re-planning, not a longer prediction, handles
-    later encounters); replan s, how often the closed loop re-plans (a multiple of the
+    later encounters); prediction_growth s: the predicted boxes' 2σ grows this far ahead
+    and holds its size beyond, so that a look-ahead longer than the tracker's useful
+    prediction still counts where an intruder is heading (0: it grows over the whole
+    look-ahead); replan s, how often the closed loop re-plans (a multiple of the
     plan step, at most the look-ahead; 0: plan once at step 0 and fly it open loop); the
     relaxation's schedule (see `uavjax.plan.relax.RelaxConfig`): iterations, restarts, learning_rate m, margin m,
     arrival_offsets of the first plan; replan_iterations and replan_learning_rate m of each
@@ -52,6 +55,7 @@ class PlannerConfig:
     name: str = "straight"
     step: int = 5
     lookahead: float = 30.0
+    prediction_growth: float = 0.0
     iterations: int = 100
     restarts: int = 2
     learning_rate: float = 100.0
@@ -78,6 +82,8 @@ class PlannerConfig:
             bad("step", "must be >= 1")
         if not self.lookahead >= 0:
             bad("lookahead", "must be >= 0 s")
+        if not self.prediction_growth >= 0:
+            bad("prediction_growth", "must be >= 0 s")
         if not self.arrival_offsets or any(k < 0 for k in self.arrival_offsets):
             bad("arrival_offsets", "must be non-negative steps")
         if not self.replan >= 0:
@@ -170,6 +176,10 @@ class Setup:
         if self.planner.protect == "well-clear":
             return (s.well_clear_horizontal,) * 2 + (s.well_clear_vertical,) * (dim - 2)
         return s.intruder_half(dim)
+
+    def growth_steps(self) -> int:
+        """`planner.prediction_growth` in scenario steps (0: the σ grows all the way)."""
+        return int(round(self.planner.prediction_growth / self.scenario.dt))
 
     def axis_model(self):
         """The tracker's per-axis model, its report noise taken from the ADS-B model."""
