@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from ..sim.dynamics import Trajectory, discretize, rollout
 from ..sim.setup import Setup, plan_horizon, replan_steps
 from . import choice
-from .convert import corner_margin, intruder_boxes, lookahead_steps, swept
+from .convert import corner_margin, lookahead_steps, planned_boxes, swept
 from .instance import Instance, from_scenario
 from .open_loop import Planned, scenario_config
 from .relax import refine
@@ -138,7 +138,6 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
     oracle = pl.oracle
     first_cfg = first_config(setup)
     loop = (_choice_loop if pl.name == "choice" else _relax_loop)(setup, r)
-    model = setup.axis_model()
     seen = jnp.cumsum(received.astype(jnp.int32), 0) > 0  # (T·step+1, I): reported by then
     n_boxes = scenario.box_lo.shape[0]
 
@@ -148,8 +147,7 @@ def plan(setup: Setup, scenario, track_, received, key) -> tuple[Trajectory, Pla
         if oracle:
             boxes, known = true_boxes(setup, scenario, now, cfg.horizon), scenario.intruder_active
         else:
-            boxes = intruder_boxes(model, track_, now, cfg.horizon, setup.intruder_half(), every=step,
-                                   turn_steps=setup.tracking.turn_steps(cfg.dt), growth_steps=setup.growth_steps())
+            boxes = planned_boxes(setup, track_, now)
             known = seen[now]
         inst = from_scenario(setup, scenario, boxes, known)
         revealed = scenario.popup_active & (scenario.popup_reveal <= now)

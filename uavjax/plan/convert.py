@@ -48,6 +48,15 @@ def intruder_boxes(model: AxisModel, track_: Track, step, n_steps: int, half_siz
     return swept(centre, half, every)
 
 
+def planned_boxes(setup: Setup, track_: Track, step):
+    """The boxes a plan made at scenario step `step` avoids (`intruder_boxes` on the plan
+    grid over the horizon, with the setup's box, turn window and `planner.prediction_growth`)."""
+    cfg = setup.scenario
+    return intruder_boxes(setup.axis_model(), track_, step, cfg.horizon, setup.intruder_half(), every=setup.planner.step,
+                          turn_steps=setup.tracking.turn_steps(cfg.dt),
+                          growth_steps=int(round(setup.planner.prediction_growth / cfg.dt)))
+
+
 def held(sigma, growth_steps: int):
     """σ (I, n+1, d) per step ahead, held at its value `growth_steps` ahead from there on
     (0, or past the last step: as it is)."""

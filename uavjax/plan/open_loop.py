@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from ..sim.dynamics import Trajectory, discretize, rollout
 from ..sim.setup import Setup, plan_horizon
-from .convert import intruder_boxes, lookahead_steps
+from .convert import lookahead_steps, planned_boxes
 from .instance import Instance, Relaxed, RelaxConfig, from_scenario
 from .relax import relax
 
@@ -59,8 +59,7 @@ def plan(setup: Setup, scenario, track_, received, key, solve=None) -> tuple[Tra
     each held for `step` scenario steps (zero-order hold, so the flight passes exactly
     through the plan's states)."""
     cfg, step = setup.scenario, setup.planner.step
-    boxes = intruder_boxes(setup.axis_model(), track_, 0, cfg.horizon, setup.intruder_half(), every=step,
-                           turn_steps=setup.tracking.turn_steps(cfg.dt), growth_steps=setup.growth_steps())
+    boxes = planned_boxes(setup, track_, 0)
     known = received[0]
     inst = from_scenario(setup, scenario, boxes, known)
     result = (solve or relax)(scenario_config(setup), inst, key)

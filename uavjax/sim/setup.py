@@ -177,10 +177,6 @@ class Setup:
             return (s.well_clear_horizontal,) * 2 + (s.well_clear_vertical,) * (dim - 2)
         return s.intruder_half(dim)
 
-    def growth_steps(self) -> int:
-        """`planner.prediction_growth` in scenario steps (0: the σ grows all the way)."""
-        return int(round(self.planner.prediction_growth / self.scenario.dt))
-
     def axis_model(self):
         """The tracker's per-axis model, its report noise taken from the ADS-B model."""
         dim = self.scenario.dim
