@@ -288,6 +288,21 @@ def test_float32_plans_at_the_eval_scale_with_padded_vehicles_do_not_stall():
     assert float(one.cost) <= 1.2 * optimum, (float(one.cost), optimum)  # measured: 30.0 against 28.0
 
 
+@pytest.mark.parametrize("rate", [0.6, 1.25])
+def test_a_warped_path_flies_the_same_track_at_rate_times_its_speed_and_holds_at_its_end(rate):
+    """A re-plan's slower and faster paths (`choice._warped`) against the closed form of a
+    path at constant velocity: positions p0 + rate·v·t, velocity rate·v, held at the path's
+    last position once its time rate·t passes the horizon."""
+    T, dt = 10, 5.0
+    p0, v = np.array([[-1000.0, 200.0]]), np.array([[25.0, -10.0]])
+    t = np.arange(T + 1.0)[None, :, None]
+    states = np.concatenate([p0[:, None] + v[:, None] * dt * t, np.broadcast_to(v[:, None], (1, T + 1, 2))], -1)
+    got = np.asarray(choice._warped(dataclasses.make_dataclass("Cfg", ["dim", "horizon"])(2, T), states, rate))
+    at = np.minimum(rate * t, T)
+    np.testing.assert_allclose(got[..., :2], p0[:, None] + v[:, None] * dt * at, rtol=1e-12)
+    np.testing.assert_allclose(got[..., 2:], np.where(rate * t < T, rate * v[:, None], 0.0), rtol=1e-12)
+
+
 def test_bad_settings_name_the_field():
     with pytest.raises(ValueError, match="interior.iterations"):
         interior.InteriorConfig(iterations=0)
@@ -305,6 +320,8 @@ def test_bad_settings_name_the_field():
         choice.ChoiceConfig(static_weight=0.5)
     with pytest.raises(ValueError, match="choice.replan_starts: must be >= 1"):
         choice.ChoiceConfig(replan_starts=0)
+    with pytest.raises(ValueError, match="choice.replan_rates: must all be > 0"):
+        choice.ChoiceConfig(replan_rates=(0.8, 0.0))
     with pytest.raises(ValueError, match="planner.truth: the true intruder paths are planner=choice's"):
         PlannerConfig(name="relax", replan=5.0, truth=True)
     with pytest.raises(ValueError, match="planner.replan: planner.truth is a closed loop"):

@@ -39,8 +39,9 @@ is the answer, feasible when it meets every constraint exactly (no margin); an i
 whose plan does not flies it, reported as infeasible.
 
 In a closed loop (`replan`) a re-plan starts from the last plan, shifted on: one soft
-round from it and from a few fresh paths, each vehicle's best of those and of the shifted
-plan itself flown; no joint solve. A padding vehicle's LPs are never solved, nor those
+round from it, from a few fresh paths and, for a vehicle in conflict, from the shifted plan
+flown slower (waiting behind an intruder) and faster (passing ahead of it), each vehicle's
+best of those and of the shifted plan itself flown; no joint solve. A padding vehicle's LPs are never solved, nor those
 that cannot change a re-plan (`compaction`).
 """
 
@@ -77,7 +78,10 @@ class ChoiceConfig:
     replan_starts - 1 of `starts.initial`'s from the current states; replan_iterations: the
     Newton steps of its one soft round, started from each path's positions; static_weight:
     in it, a static box's or revealed pop-up's faces weigh static_weight × soft (an
-    intruder's predicted box may be entered to keep out of them, never the other way).
+    intruder's predicted box may be entered to keep out of them, never the other way);
+    replan_rates: more paths a re-plan starts from, for a vehicle whose shifted plan breaks a
+    constraint: the shifted plan flown at each rate × its speed (`_warped`: < 1 waits behind
+    an intruder, > 1 passes ahead of it).
     """
 
     starts: int = 4
@@ -92,6 +96,7 @@ class ChoiceConfig:
     replan_starts: int = 3
     replan_iterations: int = 10
     static_weight: float = 10.0
+    replan_rates: tuple[float, ...] = (0.6, 0.8, 1.25)
 
     @property
     def newton_steps(self) -> int:
@@ -112,6 +117,8 @@ class ChoiceConfig:
             bad("approach_rounds", "must be >= 1")
         if not self.static_weight >= 1:
             bad("static_weight", "must be >= 1")
+        if not all(r > 0 for r in self.replan_rates):
+            bad("replan_rates", "must all be > 0")
         for name in ("round_iterations", "hard_iterations", "replan_starts", "replan_iterations"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
@@ -307,13 +314,30 @@ def plan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, key, polish
     return Chosen(joint, ok, chosen, jnp.asarray(own.shape[0] + 1, jnp.int32), held.astype(jnp.int32))
 
 
+def _warped(cfg: RelaxConfig, states: jax.Array, rate: float) -> jax.Array:
+    """Paths of states (C, T+1, 2d) flown along the same track at `rate` × their speed
+    (static): step t at the path's time rate·t, linearly between its steps, held at its
+    end."""
+    d, T = cfg.dim, cfg.horizon
+    at = np.minimum(np.arange(T + 1) * rate, T)
+    lo = np.floor(at).astype(int)
+    hi, w = np.minimum(lo + 1, T), (at - lo)[None, :, None]
+    between = (1 - w) * states[:, lo] + w * states[:, hi]
+    moving = (at < T)[None, :, None]
+    return jnp.concatenate([between[..., :d], jnp.where(moving, rate * between[..., d:], 0.0)], -1)
+
+
 def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous: Relaxed, key) -> Chosen:
     """A re-plan of ONE instance in a closed loop: `previous` is the last plan shifted on,
     rolled out from the current states (`inst.start`), its arrival on the new plan grid.
 
     One soft round (the faces, the goal window from one step before that arrival, each
     vehicle's LP alone) from each of `replan_starts` paths: the shifted plan and fresh
-    paths from the current states (`starts.initial`). Every vehicle's LP sees the others as
+    paths from the current states (`starts.initial`), and from the shifted plan flown at
+    each of `replan_rates` × its speed (`_warped`), its goal window from one step before
+    that path's own arrival. The faces read off a slower path keep the vehicle behind an
+    intruder's box until it has crossed, those off a faster one ahead of it: the sides in
+    time that the fresh paths, which differ in their track only, do not offer. Every vehicle's LP sees the others as
     the midpoint boxes of the SHIFTED plans, on the faces read off them, whatever path it
     starts from, so that any mix of the candidates' plans stays separated where the shifted
     plans were. Per vehicle the best of those plans and the shifted plan itself (`rank`:
@@ -330,18 +354,22 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
     if n_fresh:
         fresh = initial(dataclasses.replace(cfg, restarts=max(n_fresh, 2)), inst, key)[:n_fresh]
         paths.append(jax.vmap(lambda w: plan_of(cfg, inst, to_force(cfg, w)).states)(fresh))
+    paths += [_warped(cfg, previous.states, r)[None] for r in choice_cfg.replan_rates]
     paths = jnp.concatenate(paths)  # (N, C, T+1, 2d)
+    # a warped path aims at its own arrival, one step early
+    late = [jnp.clip(jnp.ceil(arrival / r).astype(jnp.int32) - 1, 1, T) for r in choice_cfg.replan_rates]
+    targets = jnp.stack([target] * (paths.shape[0] - len(late)) + late)  # (N, C)
     solver = dataclasses.replace(choice_cfg.solver, iterations=choice_cfg.replan_iterations)
     lp = partial(interior.iterate, pull=choice_cfg.pull, soft=choice_cfg.soft,
                  static_soft=choice_cfg.static_weight * choice_cfg.soft)
     own_before = violations(cfg, inst, previous.states, previous.controls)[0]  # (C,) boxes included
 
     if cfg.formation:
-        def candidate(states):
+        def candidate(states, target):
             c = _soft_choice(cfg, inst, states, target)
             return lp(cfg, solver, inst, c, primal=(states[:, 1:, :d] - fixed._free(cfg, inst)[0]).reshape(-1))[0]
 
-        candidates = jax.vmap(candidate)(paths)
+        candidates = jax.vmap(candidate)(paths, targets)
     else:
         own_cfg, own = _alone(cfg, inst, previous.states[..., :d])
         n_boxes = inst.box_lo.shape[0] + inst.moving_lo.shape[0]  # the midpoint boxes come after these
@@ -362,7 +390,7 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
         N = paths.shape[0]
         needed = jnp.concatenate([flying[None], jnp.broadcast_to(flying & ~holds, (N - 1, C))]).reshape(-1)
         slots = lambda a: jnp.broadcast_to(a, (N,) + a.shape).reshape((N * C,) + a.shape[1:])
-        args = (jax.tree_util.tree_map(slots, own), paths.reshape((N * C,) + paths.shape[2:]), slots(target),
+        args = (jax.tree_util.tree_map(slots, own), paths.reshape((N * C,) + paths.shape[2:]), targets.reshape(-1),
                 slots(pair_faces))
         forces = compaction.map_where(one, needed, slots(previous.controls), args, chunk=LP_CHUNK)
         candidates = forces.reshape((N,) + previous.controls.shape)
