@@ -5,7 +5,8 @@ the batched pipeline exactly as `uavjax eval` runs it (chunks of `--chunk`): `st
 (no avoidance), the planner (`--planner`, default `choice`, the eval's) open loop (one
 plan at step 0), the planner closed loop (re-planned every `--replan` s from the current
 tracks) and the oracle: the same closed loop with the true intruder paths, its look-ahead
-the whole horizon (`setup.oracle_of`; for relax, `planner=oracle`). Per planner: scenarios
+the whole horizon (`setup.oracle_of`; for relax, `planner=oracle`); the tracker is the
+eval's (`--tracking imm`). Per planner: scenarios
 with an NMAC, UAV-box incursions (static boxes and pop-ups once revealed, of the UAV-box
 pairs; pop-ups revealed inside the UAV's braking distance, `Metrics.popup_warning`, count
 apart as late pop-ups), UAVs arrived, scenarios and re-plans per second. Last line:
@@ -15,7 +16,7 @@ scenarios with a closed-loop NMAC that the oracle avoided.
     python -m uavjax.bench.closed_loop [--n 4096] [--chunk 256] [--planner choice] [--lookahead 30]
         [--prediction-growth 0]
         [--intruder-box 75] [--intruder-box-vertical 30.48] [--replan 5] [--replan-iterations 50]
-        [--replan-restarts 3] [--turn-window 10]
+        [--replan-restarts 3] [--tracking imm] [--turn-window 10]
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def main(argv=None):
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans of the closed loop")
     parser.add_argument("--replan-iterations", type=int, default=None, help="relax's")
     parser.add_argument("--replan-restarts", type=int, default=None, help="relax's")
-    parser.add_argument("--turn-window", type=float, default=None, help="s: the tracker's turn window (default: its own)")
+    parser.add_argument("--tracking", choices=("imm", "cv"), default="imm", help="the tracker (default: the eval's)")
+    parser.add_argument("--turn-window", type=float, default=None, help="s: the CV tracker's turn window")
     args = parser.parse_args(argv)
 
     import jax
@@ -65,10 +67,11 @@ def main(argv=None):
         # fixed, not the closed loop's: a shorter look-ahead cannot weaken the floor
         "oracle": dataclasses.replace(oracle_of(closed, family.dt), lookahead=family.horizon * family.dt),
     }
-    tracking = TrackerConfig() if args.turn_window is None else TrackerConfig(turn_window=args.turn_window)
+    window = {} if args.turn_window is None else {"turn_window": args.turn_window}
+    tracking = TrackerConfig(model=args.tracking, **window)
     key, chunk = jax.random.key(0), min(args.chunk, args.n)
     print(f"backend={jax.default_backend()} planner={args.planner} n={args.n} chunk={chunk} intruder_box={safety.intruder_half(3)} "
-          f"tuning={tuning} replan={args.replan} turn_window={tracking.turn_window}")
+          f"tuning={tuning} replan={args.replan} tracking={tracking.model} turn_window={tracking.turn_window}")
     rates, nmac = {}, {}
     with Progress() as progress:
         for name, planner in planners.items():

@@ -39,10 +39,10 @@ is the answer, feasible when it meets every constraint exactly (no margin); an i
 whose plan does not flies it, reported as infeasible.
 
 In a closed loop (`replan`) a re-plan starts from the last plan, shifted on: one soft
-round from it, from a few fresh paths and, for a vehicle in conflict, from the shifted plan
-flown slower (waiting behind an intruder) and faster (passing ahead of it), each vehicle's
-best of those and of the shifted plan itself flown; no joint solve. A padding vehicle's LPs are never solved, nor those
-that cannot change a re-plan (`compaction`).
+round from it, from a few fresh paths and, for a vehicle in conflict, from the shifted
+plan flown slower (waiting behind an intruder) and faster (passing ahead of it), each
+vehicle's best of those and of the shifted plan itself flown; no joint solve. A padding
+vehicle's LPs are never solved, nor those that cannot change a re-plan (`compaction`).
 """
 
 from __future__ import annotations
@@ -337,15 +337,16 @@ def replan(cfg: RelaxConfig, choice_cfg: ChoiceConfig, inst: Instance, previous:
     each of `replan_rates` × its speed (`_warped`), its goal window from one step before
     that path's own arrival. The faces read off a slower path keep the vehicle behind an
     intruder's box until it has crossed, those off a faster one ahead of it: the sides in
-    time that the fresh paths, which differ in their track only, do not offer. Every vehicle's LP sees the others as
-    the midpoint boxes of the SHIFTED plans, on the faces read off them, whatever path it
-    starts from, so that any mix of the candidates' plans stays separated where the shifted
-    plans were. Per vehicle the best of those plans and the shifted plan itself (`rank`:
-    held, earliest, least fuel) is kept, so that a re-plan where nothing changed flies on
-    as planned; a formation's vehicles take one candidate, the best summed. Only the LPs
-    that can change the plan are solved (`compaction.map_where`): none for a vehicle that
-    is padding or has arrived and holds, the one from the shifted plan for a vehicle whose
-    shifted plan holds, all of them for the others."""
+    time that the fresh paths, which differ in their track only, do not offer. Every
+    vehicle's LP sees the others as the midpoint boxes of the SHIFTED plans, on the faces
+    read off them, whatever path it starts from, so that any mix of the candidates' plans
+    stays separated where the shifted plans were. Per vehicle the best of those plans and
+    the shifted plan itself (`rank`: held, earliest, least fuel) is kept, so that a re-plan
+    where nothing changed flies on as planned; a formation's vehicles take one candidate,
+    the best summed. Only the LPs that can change the plan are solved
+    (`compaction.map_where`): none for a vehicle that is padding or has arrived and holds,
+    the one from the shifted plan for a vehicle whose shifted plan holds, all of them for
+    the others."""
     d, T, C = cfg.dim, cfg.horizon, inst.start.shape[0]
     arrival = jnp.where(previous.arrival_step < 0, T, previous.arrival_step)
     target = jnp.clip(arrival - 1, 1, T).astype(jnp.int32)
