@@ -2,12 +2,15 @@ import os
 import tempfile
 
 # Tests run small shapes, where XLA's compile time, not the compiled code's speed, is the
-# cost: with LLVM's optimisations off compiles take about a third (the benchmarks, run on
-# their own, keep them). Set before jax starts its backend; subprocesses inherit it.
-# (XLA's older fusion emitters, --xla_cpu_use_fusion_emitters=false, compile the closed
-# loop ~30 % faster but round differently from what users run: not used.)
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# cost: with LLVM's optimisations off compiles take about a third, and XLA's older fusion
+# emitters compile the closed loop's programs in about half the time of the default ones
+# (the suite: 1,405 s of test time -> 1,098 s). The benchmarks and `make run`, run on their
+# own, keep XLA's defaults: the tests check what the code computes (against references,
+# to tolerances that float32 rounding cannot cross), not one code generator's last bits.
+# Set before jax starts its backend; subprocesses inherit it.
+for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
+    if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
 
 import jax
 
