@@ -167,6 +167,23 @@ def test_closed_loop_is_reproducible_whatever_its_place_in_the_batch(encounters)
         np.testing.assert_allclose(np.asarray(a)[order], np.asarray(b), rtol=1e-5, atol=1e-4)
 
 
+def test_a_scenario_flies_the_same_bit_for_bit_in_any_chunk():
+    """The eval's closed loop in float32: a scenario's plans and flight in a chunk of 3 and
+    alone are the same to the last bit (`pipeline.each` runs every group of scenarios at one
+    width; a vmap of another width rounds differently, and a re-plan's choices amplify it)."""
+    cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(1, 2),
+                         n_boxes=(0, 1), n_popups=(0, 0), miss_distance=50.0)
+    setup = Setup(scenario=cfg, planner=PlannerConfig(name="choice", replan=5.0))
+    run = jax.jit(eval_chunk, static_argnames=("setup", "n", "n_keep"))
+    with jax.enable_x64(False):
+        chunk = jax.device_get(run(setup, KEY, 2, 3, n_keep=3))
+        alone = jax.device_get(run(setup, KEY, 4, 1, n_keep=1))
+    assert int(alone[3][0].index[0]) == 4 and int(np.sum(alone[3][0].intruder_active)) >= 1
+    # metrics, sizes, plan summaries, then the kept scenario, flight and plans
+    for a, b in zip(jax.tree_util.tree_leaves(chunk), jax.tree_util.tree_leaves(alone)):
+        np.testing.assert_array_equal(np.asarray(a)[2], np.asarray(b)[0])
+
+
 def test_bad_replan_settings_name_the_field():
     with pytest.raises(ValueError, match="planner.replan: must be a multiple of the plan step 5 s"):
         Setup(planner=PlannerConfig(name="relax", replan=7.0))

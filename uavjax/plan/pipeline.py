@@ -96,10 +96,24 @@ GROUP = 16  # scenarios of a closed loop vmapped as one (see `each`)
 def each(setup: Setup, fn, scenarios: Scenario):
     """fn(ONE scenario) over a batch of them (leading axis): one vmap, but a closed loop's
     in groups of `GROUP` (`jax.lax.map`), whose interior-point iterates stay in the CPU's
-    cache where those of a whole chunk stream from memory at every Newton step."""
+    cache where those of a whole chunk stream from memory at every Newton step.
+
+    A closed loop's last group is filled up with copies of the batch's last scenario whose
+    UAVs are inactive (no LP is solved for them), so that every group runs one program: a
+    vmap of another width rounds differently in float32, and a re-plan's discrete choices
+    amplify it (of the 45 scenarios with an NMAC in encounters 512-4,095 of the default
+    family, 8 had none when run alone). A scenario's closed-loop flight is then the same,
+    bit for bit, in any chunk and at any place in it."""
     if not setup.planner.replan:  # open loop or straight (an oracle always re-plans)
         return jax.vmap(fn)(scenarios)
-    return jax.lax.map(fn, scenarios, batch_size=GROUP)
+    n = scenarios.uav_active.shape[0]
+    fill = -n % GROUP
+    grown = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], fill, 0)]), scenarios)
+    grown = dataclasses.replace(grown, uav_active=grown.uav_active.at[n:].set(False))
+    # shapes spelled out, not -1: a family without pop-ups has leaves of no size
+    k = (n + fill) // GROUP
+    out = jax.lax.map(jax.vmap(fn), jax.tree_util.tree_map(lambda a: a.reshape((k, GROUP) + a.shape[1:]), grown))
+    return jax.tree_util.tree_map(lambda a: a.reshape((k * GROUP,) + a.shape[2:])[:n], out)
 
 
 def _fly_batch(setup: Setup, key, start, n: int) -> Outcome:
