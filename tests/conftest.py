@@ -6,7 +6,8 @@ import tempfile
 # emitters compile the closed loop's programs in about half the time of the default ones
 # (the suite: 1,405 s of test time -> 1,098 s). The benchmarks and `make run`, run on their
 # own, keep XLA's defaults: the tests check what the code computes (against references,
-# to tolerances that float32 rounding cannot cross), not one code generator's last bits.
+# to tolerances that float32 rounding cannot cross; the bit-for-bit checks compare two
+# programs of one code generator), not one code generator's last bits.
 # Set before jax starts its backend; subprocesses inherit it.
 for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
     if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
