@@ -167,13 +167,16 @@ def test_closed_loop_is_reproducible_whatever_its_place_in_the_batch(encounters)
         np.testing.assert_allclose(np.asarray(a)[order], np.asarray(b), rtol=1e-5, atol=1e-4)
 
 
-def test_a_scenario_flies_the_same_bit_for_bit_in_any_chunk():
-    """The eval's closed loop in float32: a scenario's plans and flight in a chunk of 3 and
-    alone are the same to the last bit (`pipeline.each` runs every group of scenarios at one
-    width; a vmap of another width rounds differently, and a re-plan's choices amplify it)."""
+@pytest.mark.parametrize("planner", [PlannerConfig(name="choice", replan=5.0), PlannerConfig(name="straight")],
+                         ids=["closed", "straight"])
+def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(planner):
+    """The eval's closed loop and `straight` in float32: a scenario, its plans and its flight
+    in a chunk of 3 and alone are the same to the last bit (`pipeline.each` runs every group
+    of scenarios at one width; a vmap of another width rounds differently, and a re-plan's
+    choices amplify it)."""
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(1, 2),
                          n_boxes=(0, 1), n_popups=(0, 0), miss_distance=50.0)
-    setup = Setup(scenario=cfg, planner=PlannerConfig(name="choice", replan=5.0))
+    setup = Setup(scenario=cfg, planner=planner)
     run = jax.jit(eval_chunk, static_argnames=("setup", "n", "n_keep"))
     with jax.enable_x64(False):
         chunk = jax.device_get(run(setup, KEY, 2, 3, n_keep=3))
