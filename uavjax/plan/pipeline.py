@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from ..sim.adsb import Reports, recorded_reports, sample_reports
 from ..sim.dynamics import Trajectory
 from ..sim.safety import Metrics, evaluate
-from ..sim.scenario import Scenario, sample_one
+from ..sim.scenario import Scenario, sample_at, sample_one
 from ..sim.setup import PlannerConfig, Setup, oracle_of
 from ..sim.tracking import Track, track
 from . import choice, closed_loop, open_loop
@@ -95,22 +95,23 @@ OPEN_GROUP = 256  # an open loop's or straight flight's
 
 
 def each(setup: Setup, fn, batch):
-    """fn(ONE item, live) over a batch of them (a pytree, leading axis), vmapped in groups
-    of one width (`jax.lax.map`); live: () bool, False on the copies of the batch's last
-    item that fill up the last group, whose UAVs fn makes inactive (no LP is solved for
-    them). The width is `GROUP` for a closed loop, whose interior-point iterates then stay
-    in the CPU's cache where those of a whole chunk stream from memory at every Newton
-    step, and `OPEN_GROUP` otherwise, where the vehicles' LPs of more scenarios fill the
-    compacted chunks (`compaction`; an open loop in groups of 16 plans ~20 % slower).
+    """fn(a GROUP of items, live) over a batch of them (a pytree, leading axis), in groups
+    of one width (`jax.lax.map`); live: (width,) bool, False on the copies of the batch's
+    last item that fill up the last group, whose UAVs fn makes inactive (`_alive`: no LP
+    is solved for them). The width is `GROUP` for a closed loop, whose interior-point
+    iterates then stay in the CPU's cache where those of a whole chunk stream from memory
+    at every Newton step, and `OPEN_GROUP` otherwise, where the vehicles' LPs of more
+    scenarios fill the compacted chunks (`compaction`; an open loop in groups of 16 plans
+    ~20 % slower).
 
-    Every group runs one program, behind an optimization barrier (XLA would otherwise
-    compute on the copies once, at another width): a vmap of another width rounds
-    differently in float32, and a plan's discrete choices amplify it (of the 45 scenarios
-    with an NMAC in encounters 512-4,095 of the default family, 8 had none when run alone).
-    A scenario is then sampled and flown the same, bit for bit, in any chunk and at any
-    place in it, by a closed loop and by `straight`; an open loop's plan still differs in
-    the 7th digit between a group where it flies alone and one where others fly beside it
-    (not traced)."""
+    Every group runs one program, behind an optimization barrier on either side (else XLA
+    computes on the copies once, and on the kept lanes only, at other widths): a vmap of
+    another width rounds differently in float32, and a plan's discrete choices amplify it
+    (of the 45 scenarios with an NMAC in encounters 512-4,095 of the default family, 8 had
+    none when run alone). A scenario is then sampled and flown the same, bit for bit, in
+    any chunk and at any place in it, by a closed loop and by `straight`; an open loop's
+    plan still differs in the 7th digit between a group where it flies alone and one where
+    others fly beside it (not traced)."""
     width = GROUP if setup.planner.replan else OPEN_GROUP  # an oracle always re-plans
     n = jax.tree_util.tree_leaves(batch)[0].shape[0]
     k = -(-n // width)
@@ -118,24 +119,25 @@ def each(setup: Setup, fn, batch):
     live = jnp.arange(k * width) < n
     # shapes spelled out, not -1: a family without pop-ups has leaves of no size
     groups = jax.tree_util.tree_map(lambda a: a.reshape((k, width) + a.shape[1:]), (grown, live))
-    out = jax.lax.optimization_barrier(jax.lax.map(lambda g: jax.vmap(fn)(*g), jax.lax.optimization_barrier(groups)))
+    out = jax.lax.optimization_barrier(jax.lax.map(lambda g: fn(*g), jax.lax.optimization_barrier(groups)))
     return jax.tree_util.tree_map(lambda a: a.reshape((k * width,) + a.shape[2:])[:n], out)
 
 
-def _alive(scenario: Scenario, live) -> Scenario:
-    """The scenario, its UAVs inactive where live () is False (a group's filling)."""
-    return dataclasses.replace(scenario, uav_active=scenario.uav_active & live)
+def _alive(scenarios: Scenario, live) -> Scenario:
+    """The scenarios (leading axis), their UAVs inactive where live (n,) is False."""
+    return dataclasses.replace(scenarios, uav_active=scenarios.uav_active & live[:, None])
 
 
 def _fly_batch(setup: Setup, key, start, n: int) -> Outcome:
-    """`run_one` of scenarios start .. start+n-1, each sampled in its group (`each`)."""
+    """`run_one` of scenarios start .. start+n-1, each group sampled as one batch (`each`)."""
     k_scenario, _ = jax.random.split(key)
 
-    def one(index, live):
-        scenario = _alive(sample_one(k_scenario, setup.scenario, index), live)
-        return fly_scenario(setup, scenario, key, scenario.index)  # a bundle's scenario keeps its own index
+    def group(indices, live):
+        scenarios = _alive(sample_at(k_scenario, setup.scenario, indices), live)
+        # a bundle's scenario keeps its own index
+        return jax.vmap(lambda s: fly_scenario(setup, s, key, s.index))(scenarios)
 
-    return each(setup, one, start + jnp.arange(n))
+    return each(setup, group, start + jnp.arange(n))
 
 
 @partial(jax.jit, static_argnames=("setup", "n"))
@@ -180,7 +182,8 @@ def eval_chunk(setup: Setup, key, start, n: int, n_keep: int = 0):
     summary = plan_summary(out.planned)
     def again(planner):
         other = dataclasses.replace(setup, planner=planner)
-        return each(other, lambda s, live: fly_scenario(other, _alive(s, live), key, s.index).metrics, out.scenario)
+        fly = jax.vmap(lambda s: fly_scenario(other, s, key, s.index).metrics)
+        return each(other, lambda s, live: fly(_alive(s, live)), out.scenario)
 
     if setup.planner.avoidable:
         summary["oracle_nmac"] = again(oracle_of(setup.planner, setup.scenario.dt)).nmac

@@ -664,9 +664,13 @@ def bundled(key, cfg: ScenarioConfig, index) -> Scenario:
 
 @partial(jax.jit, static_argnames=("cfg", "n"))
 def sample(key, cfg: ScenarioConfig, n: int, start=0) -> Scenario:
-    """Scenarios start .. start+n-1 of the run with root `key`, batched on a leading axis
-    (the uncor family pairs the whole batch at once: the same scenarios, sooner)."""
-    indices = start + jnp.arange(n)
+    """Scenarios start .. start+n-1 of the run with root `key`, batched on a leading axis."""
+    return sample_at(key, cfg, start + jnp.arange(n))
+
+
+def sample_at(key, cfg: ScenarioConfig, indices) -> Scenario:
+    """Scenarios `indices` (n,) of the run with root `key`, batched on a leading axis (the
+    uncor family pairs the whole batch at once: the same scenarios, sooner)."""
     if cfg.family == "uncor":
         return _paired(cfg, *jax.vmap(lambda i: _context(key, cfg, i))(indices))
     return jax.vmap(lambda i: sample_one(key, cfg, i))(indices)
