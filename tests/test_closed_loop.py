@@ -177,10 +177,9 @@ def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(plann
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(1, 2),
                          n_boxes=(0, 1), n_popups=(0, 0), miss_distance=50.0)
     setup = Setup(scenario=cfg, planner=planner)
-    run = jax.jit(eval_chunk, static_argnames=("setup", "n", "n_keep"))
     with jax.enable_x64(False):
-        chunk = jax.device_get(run(setup, KEY, 2, 3, n_keep=3))
-        alone = jax.device_get(run(setup, KEY, 4, 1, n_keep=1))
+        chunk = jax.device_get(eval_chunk(setup, KEY, 2, 3, n_keep=3))
+        alone = jax.device_get(eval_chunk(setup, KEY, 4, 1, n_keep=1))
     assert int(alone[3][0].index[0]) == 4 and int(np.sum(alone[3][0].intruder_active)) >= 1
     # metrics, sizes, plan summaries, then the kept scenario, flight and plans
     for a, b in zip(jax.tree_util.tree_leaves(chunk), jax.tree_util.tree_leaves(alone)):

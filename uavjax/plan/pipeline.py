@@ -95,8 +95,8 @@ OPEN_GROUP = 256  # an open loop's or straight flight's
 
 
 def each(setup: Setup, fn, batch):
-    """fn(a GROUP of items, live) over a batch of them (a pytree, leading axis), in groups
-    of one width (`jax.lax.map`); live: (width,) bool, False on the copies of the batch's
+    """fn(one group of items, live) over a batch of them (a pytree, leading axis), in
+    groups of one width (`jax.lax.map`); live: (width,) bool, False on the copies of the batch's
     last item that fill up the last group, whose UAVs fn makes inactive (`_alive`: no LP
     is solved for them). The width is `GROUP` for a closed loop, whose interior-point
     iterates then stay in the CPU's cache where those of a whole chunk stream from memory
