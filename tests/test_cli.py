@@ -253,8 +253,9 @@ def test_validate_names_the_bad_field_and_exits_3(tmp_path, capsys, monkeypatch)
 def test_ctrl_c_keeps_the_finished_chunks_and_the_rerun_resumes(tmp_path):
     import glob
 
-    # SMALL's compile, loaded from the session's cache.
-    n = 256
+    # SMALL's compile, loaded from the session's cache; four chunks of 16 (each flown as one
+    # group of `pipeline.OPEN_GROUP` lanes): two saved, then the interrupt, then two more
+    n = 64
     args = ["eval", *SMALL, f"n_scenarios={n}", "hydra.run.dir=run"]
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     # Ctrl-C lands right after the second chunk is saved, whatever the machine's speed: the
