@@ -31,7 +31,7 @@ def readme_commands() -> list[list[str]]:
 
 
 COMMANDS = readme_commands()
-HYDRA = ("eval", "falsify")
+HYDRA = ("eval", "falsify", "risk")
 
 
 def test_the_readme_is_short_and_its_links_and_picture_exist():
@@ -76,7 +76,7 @@ def test_every_readme_line_is_accepted_as_written(args, workspace, monkeypatch):
         from uavjax.app.config import conf_dir
 
         job, hydra = one_job(args[1:])
-        cli._precheck(job, "eval" if args[0] == "eval" else "falsify")  # typed config: exit 2 on a bad value
+        cli._precheck(job, args[0])  # typed config: exit 2 on a bad value
         if hydra:  # the launcher and its keys exist (its plugin is installed)
             with initialize_config_dir(config_dir=conf_dir(), version_base=None):
                 compose(config_name=args[0], overrides=job + hydra, return_hydra_config=True)

@@ -23,7 +23,7 @@ __getattr__, __dir__, __all__ = exports(__name__, {
     ".grids": ("CellWeights", "GridPlan", "GridScenario", "MapError", "OnlineConfig", "OnlineFlight", "RiskConfig",
                "cell_weights", "dbvf", "fly_online", "inflate", "next_cell_gaussian", "next_cell_uniform",
                "read_map", "read_scen", "refine", "write_map", "write_scen"),
-    ".studies": ("STUDIES", "Chapter2Config", "Chapter3Config", "Chapter4Config", "FalsifyConfig", "grid_scenario",
-                 "mission", "run_chapter2", "run_chapter3", "run_chapter4"),
+    ".studies": ("STUDIES", "Chapter2Config", "Chapter3Config", "Chapter4Config", "FalsifyConfig", "ImportanceConfig",
+                 "grid_scenario", "mission", "run_chapter2", "run_chapter3", "run_chapter4", "run_importance"),
     ".app": ("falsify",),
 })

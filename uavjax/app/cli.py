@@ -19,6 +19,10 @@ commands:
                      planner (gradients through the whole pipeline) and sample it
                      by Monte Carlo for the same time; failures.csv, a replayable
                      bundle of them, falsify.png (the eval's groups; falsify.*)
+  risk [OVERRIDES]   P(NMAC) of the planner on the encounter family by adaptive
+                     importance sampling, its 95 % interval and effective samples,
+                     Monte Carlo beside it with importance.monte_carlo=N; summary.json,
+                     risk.png; resumes (the eval's groups; importance.*)
   validate PROBLEM.json [PLAN.json]
                      check a problem (and a plan for it) against the contract; exit 0
                      when valid, 3 with one line naming the field when not
@@ -396,6 +400,10 @@ def _precheck(args: list[str], name: str = "eval") -> None:
         from .falsify_job import falsify_settings
 
         falsify_settings(cfg)
+    if name == "risk":
+        from .importance_job import importance_settings
+
+        importance_settings(cfg)
 
 
 COMMANDS = {"validate": validate, "certify": certify, "certify-batch": certify_batch, "report": report,
@@ -421,6 +429,13 @@ def main(argv: list[str] | None = None) -> None:
         from .falsify_job import run
 
         run_hydra(args, conf_dir(), "falsify", run)
+    elif command == "risk":
+        _precheck(args, "risk")
+        from .config import conf_dir
+        from .eval_job import run_hydra
+        from .importance_job import run
+
+        run_hydra(args, conf_dir(), "risk", run)
     elif command in COMMANDS:
         COMMANDS[command](args)
     else:

@@ -30,6 +30,7 @@ from ..studies.chapter2 import Chapter2Config
 from ..studies.chapter3 import Chapter3Config
 from ..studies.chapter4 import Chapter4Config
 from ..studies.falsify import FalsifyConfig
+from ..studies.importance import ImportanceConfig
 
 
 def _is_tuple(tp) -> bool:
@@ -143,6 +144,22 @@ class FalsifyJobSchema:
     falsify: Any = field(default_factory=lambda: schema(FalsifyConfig)())
 
 
+@dataclass
+class RiskJobSchema:
+    """Top level of `uavjax risk`: the eval's groups and the estimator's settings."""
+
+    seed: int = 0
+    progress: bool = True
+    plot: bool = True
+    resume: bool = True
+    scenario: Any = MISSING
+    planner: Any = MISSING
+    adsb: Any = MISSING
+    tracking: Any = MISSING
+    safety: Any = MISSING
+    importance: Any = field(default_factory=lambda: schema(ImportanceConfig)())
+
+
 GROUPS = {
     "scenario": ScenarioConfig,
     "planner": PlannerConfig,
@@ -157,6 +174,7 @@ def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="eval_schema", node=EvalSchema)
     cs.store(name="falsify_schema", node=FalsifyJobSchema)
+    cs.store(name="risk_schema", node=RiskJobSchema)
     for group, cls in GROUPS.items():
         cs.store(group=group, name=f"{group}_schema", node=schema(cls))
 

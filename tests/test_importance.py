@@ -1,0 +1,184 @@
+"""Importance sampling of rare failures (`studies.importance`) against closed forms: the
+weights against the sampler they come from, and P(NMAC) of a family whose miss distance
+alone decides it."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from uavjax.sim.scenario import ScenarioConfig, aim_point, sample_encounter
+from uavjax.studies import importance as imp
+
+# one UAV, one straight level intruder: the closest approach is the miss offset across the
+# relative velocity, horizontally, and the vertical miss (continuous time, straight lines)
+DECIDED = ScenarioConfig(dim=3, horizon=60, n_uavs=(1, 1), n_intruders=(1, 1), n_boxes=(0, 0), n_popups=(0, 0),
+                         motion_probs=(1.0, 0.0, 0.0), intruder_vertical_speed=0.0, miss_distance=1500.0,
+                         miss_vertical=150.0)
+NMAC = (152.4, 30.48)
+# P(|N(0, σh²)| < 152.4) · P(|N(0, σv²)| < 30.48): the isotropic miss across any direction
+P_NMAC = (2 * norm.cdf(NMAC[0] / 1500.0) - 1) * (2 * norm.cdf(NMAC[1] / 150.0) - 1)
+
+
+def closest_approach(cfg, scenario, draws):
+    """ONE scenario's closest approach in NMAC-cylinder units, from its draws alone."""
+    _, v_uav = aim_point(cfg, scenario.uav_start, scenario.uav_goal, draws.target[0], draws.anchor_time[0])
+    h = draws.heading[0]
+    v = draws.speed[0] * jnp.stack([jnp.sin(h), jnp.cos(h)]) - v_uav[:2]
+    miss = draws.miss[0]
+    across = jnp.abs(miss[0] * v[1] - miss[1] * v[0]) / jnp.linalg.norm(v)
+    return jnp.maximum(across / NMAC[0], jnp.abs(miss[2]) / NMAC[1])
+
+
+@jax.jit
+def draw(proposal, key, start):
+    """500 scenarios from `start` of the proposal: scores, z, shaping, log-weights."""
+    k_family, k_proposal = jax.random.split(key)
+
+    def one(i):
+        scenario, draws = sample_encounter(k_family, DECIDED, i)
+        drawn, z, log_w = imp.propose(DECIDED, proposal, jax.random.fold_in(k_proposal, i), draws,
+                                      scenario.intruder_active)
+        return closest_approach(DECIDED, scenario, drawn), z, imp.shaping(DECIDED, draws), log_w
+
+    return jax.vmap(one)(start + jnp.arange(500))
+
+
+MIXED = ScenarioConfig(n_intruders=(0, 3))  # the default family, up to 3 intruders of mixed motion classes
+
+
+@jax.jit
+def weights(proposal):
+    """The log-weights of 20,000 scenarios of MIXED drawn from the proposal."""
+    def one(i):
+        scenario, draws = sample_encounter(jax.random.key(3), MIXED, i)
+        k = jax.random.fold_in(jax.random.key(4), i)
+        return imp.propose(MIXED, proposal, k, draws, scenario.intruder_active)[2]
+
+    return jax.vmap(one)(jnp.arange(20_000))
+
+
+def test_the_normal_coordinates_map_back_to_the_draws_inside_the_familys_ranges():
+    cfg = MIXED
+    _, draws = jax.vmap(lambda i: sample_encounter(jax.random.key(1), cfg, i))(jnp.arange(64))
+    back = imp.from_normal(cfg, draws, imp.to_normal(cfg, draws))
+    for name in ("miss", "speed", "heading", "turn_rate", "accel", "climb"):
+        np.testing.assert_allclose(getattr(back, name), getattr(draws, name), rtol=1e-4, atol=1e-3, err_msg=name)
+    far = 40.0 * jax.random.normal(jax.random.key(2), draws.miss.shape[:2] + (imp.n_coordinates(cfg),))
+    wild = imp.from_normal(cfg, draws, far)
+    assert np.all((wild.speed >= 40.0) & (wild.speed <= 90.0)) and np.all(np.abs(wild.climb) <= 3.0)
+    assert np.all((wild.heading >= 0) & (wild.heading <= 2 * math.pi))
+    assert np.all(np.abs(wild.turn_rate) <= math.radians(cfg.intruder_turn_rate_deg) + 1e-6)
+
+
+@pytest.mark.parametrize("mean, scale", [(0.7, 0.5), (60.0, 1e-3)], ids=["near", "far off"])
+def test_the_weights_are_the_density_ratio_of_the_sampler_and_bounded(mean, scale):
+    """E_q[p/q] = 1 for the sampler itself (up to 1 intruder in 3 boosted, the motion
+    classes mixed, some coordinates counted for some intruders only), every log-weight finite
+    and every weight at most 1/α; a proposal far from the prior weighs its prior draws 1/α."""
+    k = imp.n_coordinates(MIXED)
+    log_w = np.asarray(weights(imp.Proposal(jnp.full(k, mean), jnp.full(k, scale), jnp.asarray(0.2))), np.float64)
+    assert np.all(np.isfinite(log_w)) and np.all(log_w <= -math.log(0.2) + 1e-5)
+    w = np.exp(log_w)
+    assert abs(w.mean() - 1.0) < 0.04, w.mean()
+    if mean == 60.0:  # nothing the family draws is near g: its draws weigh 1/α, g's ~0, none without intruders 1
+        assert np.all(np.isclose(w, 0.0, atol=1e-12) | np.isclose(w, 1.0) | np.isclose(w, 5.0, rtol=1e-4))
+
+
+def test_importance_sampling_of_a_closed_form_failure_probability_is_calibrated_and_beats_monte_carlo():
+    """100 seeds: 3 cross-entropy rounds of 500, then 2,000 samples. The 95 % interval holds
+    the closed form in >= 90 (a calibrated one fails that with probability 0.01), and is
+    narrower than Monte Carlo's of the same 2,000 samples."""
+    assert 0.01 < P_NMAC < 0.02
+    inside, half = 0, []
+    for seed in range(100):
+        key = jax.random.key(seed)
+        proposal = imp.prior(DECIDED, defensive=0.1)
+        for r in range(3):
+            score, z, shapes, log_w = draw(proposal, jax.random.fold_in(key, r), r * 500)
+            proposal, _ = imp.refit(proposal, z, shapes, np.zeros(500, int), score, log_w)
+        parts = [draw(proposal, jax.random.fold_in(key, 3 + b), 1500 + 500 * b) for b in range(4)]
+        score, log_w = (np.concatenate([np.asarray(p[i]) for p in parts]) for i in (0, 3))
+        est = imp.estimate(score < 1.0, log_w)
+        inside += est["low"] <= P_NMAC <= est["high"]
+        half.append((est["high"] - est["low"]) / 2)
+    monte_carlo = 1.959964 * math.sqrt(P_NMAC * (1 - P_NMAC) / 2000)
+    assert inside >= 90, inside
+    # the failures are a strip across the miss plane, its direction the relative velocity's:
+    # a Gaussian g narrows the vertical miss, not the strip (measured: ~0.55 x Monte Carlo's)
+    assert np.median(half) < 0.75 * monte_carlo, (np.median(half), monte_carlo)
+
+
+def test_bad_proposal_settings_name_the_field():
+    with pytest.raises(ValueError, match="defensive: the prior's share must be in"):
+        imp.prior(DECIDED, defensive=0.0)
+    with pytest.raises(ValueError, match="estimate: needs at least 2 samples"):
+        imp.estimate(np.zeros(1, bool), np.zeros(1))
+
+
+def test_run_flies_the_proposal_through_the_pipeline_and_agrees_with_monte_carlo():
+    """`run_importance` end to end with the straight planner on the decided family: the rounds move
+    the level down and the fit onto small misses, and the IS estimate agrees with a Monte
+    Carlo estimate of the same pipeline on scenarios of its own."""
+    from uavjax.sim.setup import PlannerConfig, Setup
+
+    setup = Setup(scenario=DECIDED, planner=PlannerConfig(name="straight"))
+    rcfg = imp.ImportanceConfig(rounds=3, per_round=256, samples=512, monte_carlo=4096, chunk=256)
+    flown = []
+    out = imp.run_importance(setup, rcfg, jax.random.key(0), advance=flown.append)
+    assert sum(flown) == out["evaluations"] + 4096 == 3 * 256 + 512 + 4096
+    levels = [r["level"] for r in out["rounds"]]
+    assert levels == sorted(levels, reverse=True) and levels[-1] < levels[0]
+    assert out["rounds"][-1]["scale"][2] < 0.5  # the vertical miss, in units of its σ
+    est, mc = out["estimate"], out["monte_carlo"]
+    assert est["failures"] > 4 * mc["failures"] * 512 / 4096  # the proposal fails far more often
+    se = lambda e: (e["high"] - e["low"]) / (2 * 1.96)
+    assert abs(est["value"] - mc["value"]) < 2.5 * math.hypot(se(est), se(mc)), (est, mc)
+    with pytest.raises(ValueError, match="importance.samples: must be a multiple of importance.chunk = 256"):
+        imp.ImportanceConfig(samples=100)
+    with pytest.raises(ValueError, match="scenario.family: importance sampling needs the encounter family"):
+        uncor = Setup(scenario=ScenarioConfig(family="uncor", n_intruders=(1, 1)),
+                      planner=PlannerConfig(name="straight"))
+        imp.run_importance(uncor, imp.ImportanceConfig(rounds=0, samples=256), jax.random.key(0))
+
+
+def test_uavjax_risk_writes_its_summary_and_figure_and_resumes_from_its_chunks(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    args = [sys.executable, "-m", "uavjax", "risk", "planner=straight", "scenario.horizon=40", "scenario.n_uavs=[1,2]",
+            "scenario.n_intruders=[1,2]", "importance.rounds=1", "importance.per_round=16", "importance.samples=16",
+            "importance.monte_carlo=16", "importance.chunk=16", "progress=false", "hydra.run.dir=run"]
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    proc = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "importance sampling" in proc.stdout and "Monte Carlo" in proc.stdout
+    run = tmp_path / "run"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["evaluations"] == 32 and summary["monte_carlo"]["n"] == 16 and len(summary["rounds"]) == 1
+    assert (run / "risk.png").stat().st_size > 10_000
+    chunks = sorted((run / "chunks").glob("sampled-*.npz"))
+    assert len(chunks) == 3
+    chunks[1].unlink()  # as if the run had stopped in the final estimate's chunk
+    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert json.loads((run / "summary.json").read_text()) == summary
+
+
+@pytest.mark.parametrize("override, message", [
+    ("importance.defensive=1.5", "importance.defensive: must be in (0, 1), got 1.5"),
+    ("importance.samples=100", "importance.samples: must be a multiple of importance.chunk = 256, got 100"),
+    ("scenario=uncor", "scenario.family: importance sampling needs the encounter family's draws, got 'uncor'"),
+])
+def test_bad_risk_settings_are_one_line_of_error(override, message, capsys):
+    from uavjax.app.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["risk", override])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
