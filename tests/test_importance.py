@@ -119,17 +119,28 @@ def test_bad_proposal_settings_name_the_field():
         imp.estimate(np.zeros(1, bool), np.zeros(1))
 
 
-def test_run_flies_the_proposal_through_the_pipeline_and_agrees_with_monte_carlo():
+def test_run_flies_the_proposal_through_the_pipeline_agrees_with_monte_carlo_and_resumes(tmp_path):
     """`run_importance` end to end with the straight planner on the decided family: the rounds move
-    the level down and the fit onto small misses, and the IS estimate agrees with a Monte
-    Carlo estimate of the same pipeline on scenarios of its own."""
+    the level down and the fit onto small misses, the IS estimate agrees with a Monte Carlo
+    estimate of the same pipeline on scenarios of its own, and a rerun that lost chunks flies
+    them again to the same answer."""
     from uavjax.sim.setup import PlannerConfig, Setup
 
     setup = Setup(scenario=DECIDED, planner=PlannerConfig(name="straight"))
     rcfg = imp.ImportanceConfig(rounds=3, per_round=256, samples=512, monte_carlo=4096, chunk=256)
     flown = []
-    out = imp.run_importance(setup, rcfg, jax.random.key(0), advance=flown.append)
+    out = imp.run_importance(setup, rcfg, jax.random.key(0), advance=flown.append, folder=tmp_path)
     assert sum(flown) == out["evaluations"] + 4096 == 3 * 256 + 512 + 4096
+    chunks = sorted(tmp_path.glob("sampled-*.npz"))
+    assert len(chunks) == 3 + 2 + 16
+    for lost in (chunks[1], chunks[4]):  # as if the run had stopped in a round and in the estimate
+        lost.unlink()
+    assert imp.run_importance(setup, rcfg, jax.random.key(0), folder=tmp_path) == out
+    with np.load(chunks[3]) as f:  # the estimate's first chunk, read back, not flown again
+        kept = dict(f)
+    np.savez(chunks[3], **{**kept, "nmac": np.ones_like(kept["nmac"])})
+    tampered = imp.run_importance(setup, rcfg, jax.random.key(0), folder=tmp_path)["estimate"]["failures"]
+    assert tampered == out["estimate"]["failures"] - int(kept["nmac"].sum()) + 256
     levels = [r["level"] for r in out["rounds"]]
     assert levels == sorted(levels, reverse=True) and levels[-1] < levels[0]
     assert out["rounds"][-1]["scale"][2] < 0.5  # the vertical miss, in units of its σ
@@ -145,7 +156,7 @@ def test_run_flies_the_proposal_through_the_pipeline_and_agrees_with_monte_carlo
         imp.run_importance(uncor, imp.ImportanceConfig(rounds=0, samples=256), jax.random.key(0))
 
 
-def test_uavjax_risk_writes_its_summary_and_figure_and_resumes_from_its_chunks(tmp_path):
+def test_uavjax_risk_writes_its_summary_figure_and_chunks(tmp_path):
     import json
     import os
     import subprocess
@@ -162,12 +173,7 @@ def test_uavjax_risk_writes_its_summary_and_figure_and_resumes_from_its_chunks(t
     summary = json.loads((run / "summary.json").read_text())
     assert summary["evaluations"] == 32 and summary["monte_carlo"]["n"] == 16 and len(summary["rounds"]) == 1
     assert (run / "risk.png").stat().st_size > 10_000
-    chunks = sorted((run / "chunks").glob("sampled-*.npz"))
-    assert len(chunks) == 3
-    chunks[1].unlink()  # as if the run had stopped in the final estimate's chunk
-    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0, again.stderr
-    assert json.loads((run / "summary.json").read_text()) == summary
+    assert len(list((run / "chunks").glob("sampled-*.npz"))) == 3  # resumed as `run_importance` is
 
 
 @pytest.mark.parametrize("override, message", [
