@@ -40,8 +40,8 @@ def draw(proposal, key, start):
 
     def one(i):
         scenario, draws = sample_encounter(k_family, DECIDED, i)
-        drawn, z, log_w = imp.propose(DECIDED, proposal, jax.random.fold_in(k_proposal, i), draws,
-                                      scenario.intruder_active)
+        drawn, _, z, log_w = imp.propose(DECIDED, proposal, jax.random.fold_in(k_proposal, i), draws,
+                                         scenario.intruder_active)
         return closest_approach(DECIDED, scenario, drawn), z, imp.shaping(DECIDED, draws), log_w
 
     return jax.vmap(one)(start + jnp.arange(500))
@@ -56,7 +56,7 @@ def weights(proposal):
     def one(i):
         scenario, draws = sample_encounter(jax.random.key(3), MIXED, i)
         k = jax.random.fold_in(jax.random.key(4), i)
-        return imp.propose(MIXED, proposal, k, draws, scenario.intruder_active)[2]
+        return imp.propose(MIXED, proposal, k, draws, scenario.intruder_active)[3]
 
     return jax.vmap(one)(jnp.arange(20_000))
 
@@ -74,18 +74,24 @@ def test_the_normal_coordinates_map_back_to_the_draws_inside_the_familys_ranges(
     assert np.all(np.abs(wild.turn_rate) <= math.radians(cfg.intruder_turn_rate_deg) + 1e-6)
 
 
-@pytest.mark.parametrize("mean, scale", [(0.7, 0.5), (60.0, 1e-3)], ids=["near", "far off"])
-def test_the_weights_are_the_density_ratio_of_the_sampler_and_bounded(mean, scale):
-    """E_q[p/q] = 1 for the sampler itself (up to 1 intruder in 3 boosted, the motion
-    classes mixed, some coordinates counted for some intruders only), every log-weight finite
-    and every weight at most 1/α; a proposal far from the prior weighs its prior draws 1/α."""
-    k = imp.n_coordinates(MIXED)
-    log_w = np.asarray(weights(imp.Proposal(jnp.full(k, mean), jnp.full(k, scale), jnp.asarray(0.2))), np.float64)
-    assert np.all(np.isfinite(log_w)) and np.all(log_w <= -math.log(0.2) + 1e-5)
+@pytest.mark.parametrize("mean, scale, count", [(0.7, 0.5, (0.1, 0.2, 0.3, 0.4)), (60.0, 1e-3, (0.0, 0.0, 0.0, 1.0))],
+                         ids=["near", "far off"])
+def test_the_weights_are_the_density_ratio_of_the_sampler_and_bounded(mean, scale, count):
+    """E_q[p/q] = 1 for the sampler itself (the count of 0-3 intruders drawn, up to 1 of
+    them boosted, the motion classes mixed, some coordinates counted for some intruders
+    only), every log-weight finite and every weight at most 1/α²; with g far from the prior
+    and every count but 3 left to the prior's share, the weights are the closed form's."""
+    k, alpha = imp.n_coordinates(MIXED), 0.2
+    proposal = imp.Proposal(jnp.full(k, mean), jnp.full(k, scale), jnp.asarray(count), jnp.asarray(alpha))
+    log_w = np.asarray(weights(proposal), np.float64)
+    assert np.all(np.isfinite(log_w)) and np.all(log_w <= -2 * math.log(alpha) + 1e-5)
     w = np.exp(log_w)
-    assert abs(w.mean() - 1.0) < 0.04, w.mean()
-    if mean == 60.0:  # nothing the family draws is near g: its draws weigh 1/α, g's ~0, none without intruders 1
-        assert np.all(np.isclose(w, 0.0, atol=1e-12) | np.isclose(w, 1.0) | np.isclose(w, 5.0, rtol=1e-4))
+    assert abs(w.mean() - 1.0) < 0.05, w.mean()
+    if mean == 60.0:
+        # counts 0-2 have q = α/4, 3 has α/4 + 1 - α; a geometry of the family weighs 1/α, g's ~0
+        count_ratio = np.array([1 / alpha, 1 / alpha, 1 / alpha, 0.25 / (alpha / 4 + 1 - alpha)])
+        values = np.concatenate([count_ratio[:1], count_ratio[1:] / alpha])
+        assert np.all(np.isclose(w, 0.0, atol=1e-12) | np.any(np.isclose(w[:, None], values, rtol=1e-4), 1))
 
 
 def test_importance_sampling_of_a_closed_form_failure_probability_is_calibrated_and_beats_monte_carlo():
@@ -99,7 +105,7 @@ def test_importance_sampling_of_a_closed_form_failure_probability_is_calibrated_
         proposal = imp.prior(DECIDED, defensive=0.1)
         for r in range(3):
             score, z, shapes, log_w = draw(proposal, jax.random.fold_in(key, r), r * 500)
-            proposal, _ = imp.refit(proposal, z, shapes, np.zeros(500, int), score, log_w)
+            proposal, _ = imp.refit(DECIDED, proposal, z, shapes, np.zeros(500, int), np.ones(500, int), score, log_w)
         parts = [draw(proposal, jax.random.fold_in(key, 3 + b), 1500 + 500 * b) for b in range(4)]
         score, log_w = (np.concatenate([np.asarray(p[i]) for p in parts]) for i in (0, 3))
         est = imp.estimate(score < 1.0, log_w)
@@ -108,7 +114,7 @@ def test_importance_sampling_of_a_closed_form_failure_probability_is_calibrated_
     monte_carlo = 1.959964 * math.sqrt(P_NMAC * (1 - P_NMAC) / 2000)
     assert inside >= 90, inside
     # the failures are a strip across the miss plane, its direction the relative velocity's:
-    # a Gaussian g narrows the vertical miss, not the strip (measured: ~0.55 x Monte Carlo's)
+    # g narrows the vertical miss, not the strip (measured: ~0.6 x Monte Carlo's)
     assert np.median(half) < 0.75 * monte_carlo, (np.median(half), monte_carlo)
 
 

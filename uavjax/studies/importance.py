@@ -1,35 +1,42 @@
 """Rare failures counted: a planner's P(NMAC) on an encounter family by adaptive importance
-sampling over the intruders' geometry draws (docs/models.md, "Importance sampling").
+sampling over the intruders' count and geometry draws (docs/models.md, "Importance sampling").
 
 Each intruder's continuous geometry draws (`scenario.IntruderDraws`: miss offset, speed,
 heading, turn rate, acceleration, climb) are mapped to NORMAL coordinates, where the
 family's prior is N(0, I): a Gaussian draw divided by its σ, a uniform one through the
 inverse normal CDF of its place in its range, so that every point of a proposal in these
-coordinates maps back inside the prior's bounded support. The rest of a scenario (counts,
-routes, boxes, targets, motion classes, the anchor step, the ADS-B noise) stays as the
-family draws it: its weight is 1 (per-step noise weights would degenerate).
+coordinates maps back inside the prior's bounded support. The rest of a scenario (routes,
+boxes, targets, motion classes, the anchor step, the ADS-B noise) stays as the family
+draws it: its weight is 1 (per-step noise weights would degenerate).
 
-The proposal of ONE scenario is a defensive mixture: with probability α (`defensive`) the
-family's own draw; else one of its active intruders, picked uniformly, is drawn from
-g = N(mean, diag(scale²)) and the others stay as drawn. Its likelihood ratio to the prior,
+The proposal of ONE scenario is a defensive mixture in two independent parts. The count
+of intruders is the family's with probability α (`defensive`), else drawn from the fit r
+over the family's counts: q(n) = α·p(n) + (1 − α)·r(n). The geometry is the family's with
+probability α; else one active intruder, picked uniformly, is drawn from g, a product of
+Student-t's (ν = 4) of location `mean` and scale `scale`, and the others stay as drawn.
+The likelihood ratio to the prior,
 
-    w = p/q = 1 / (α + (1 − α) · mean_j g(z_j) / φ(z_j))
+    w = p(n)/q(n) · 1 / (α + (1 − α) · mean_j g(z_j) / φ(z_j))
 
 over the active intruders j, each on the coordinates that shape its path (a turn rate
-only for a turning intruder, ...), lies in (0, 1/α] whatever g: never infinite or NaN.
-A failure is usually one intruder's doing, so boosting one at a time keeps w near 1/α on
-the failures, where boosting all would multiply their ratios.
+only for a turning intruder, ...), lies in (0, 1/α²] whatever r and g: never infinite or
+NaN. A failure is usually one intruder's doing, so boosting one at a time keeps a failure's
+ratio to that one intruder's, where boosting all would multiply their ratios; and g's
+tails are heavier than the prior's, so a failure g does not aim at weighs little more than
+one it does (a normal g's narrowed tails let a few such failures weigh up to 1/α).
 
 `refit` is one round of the cross-entropy method (Rubinstein & Kroese, "The Cross-Entropy
 Method", 2004): the level is the ρ-quantile of the scores (the closest approach in units
-of the failure cylinder: < 1 is a failure), or the failure's own level once below it, and
-g is refit to the closest intruder's coordinates of the samples at or below the level,
-weighted by w (the CE step towards p·1[score ≤ level]), smoothed with the last fit. However
-well g is fitted, `estimate`'s mean of w·failure is unbiased for P(failure) under the prior.
+of the failure cylinder: < 1 is a failure), or the failure's own level once below it; r is
+refit to the counts and g to the closest intruder's coordinates of the samples at or below
+the level, weighted by w (the CE step towards p·1[score ≤ level]), each smoothed with the
+last fit. However well they fit, `estimate`'s mean of w·failure is unbiased for
+P(failure) under the prior.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -50,6 +57,9 @@ from .falsify import FAR, _miss_sigma, _ranges, context, separation
 
 UNIFORMS = ("speed", "turn_rate", "accel", "climb")  # after the miss (d) and before the heading
 Z95 = 1.959963984540054  # the normal 97.5 % quantile
+DF = 4.0  # ν of g's Student-t's: heavier tails than the prior's normal (module docstring)
+LOG_T_CONSTANT = (math.lgamma((DF + 1) / 2) - math.lgamma(DF / 2) - 0.5 * math.log(DF * math.pi)
+                  + 0.5 * math.log(2 * math.pi))
 EDGE = 1e-6  # a uniform draw's place in its range is kept this far inside (0, 1)
 
 
@@ -104,74 +114,110 @@ def shaping(cfg: ScenarioConfig, draws: IntruderDraws) -> jax.Array:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Proposal:
-    """The boosted intruder's density in normal coordinates and the prior's share:
-    mean, scale: (k,) of the Gaussian g; defensive: () α in (0, 1), the probability that
-    a scenario is drawn as the family draws it (bounds every weight by 1/α)."""
+    """The boosted intruder's density in normal coordinates, the intruder count's, and the
+    prior's share: mean, scale: (k,) the location and scale of g's Student-t's; count: (K,) probabilities of the
+    counts the family draws (`scenario.n_intruders` lo..hi), the fit r; defensive: () α in
+    (0, 1), the probability that a scenario's geometry is drawn as the family draws it, and
+    the prior's share of the count's mixture α·p + (1 − α)·r (bounding each of the two
+    factors of a weight by 1/α)."""
 
     mean: jax.Array
     scale: jax.Array
+    count: jax.Array
     defensive: jax.Array
+
+
+def _counts(cfg: ScenarioConfig) -> tuple[int, int]:
+    """The family's intruder counts: (the lowest, how many)."""
+    lo, hi = cfg.n_intruders
+    return lo, hi - lo + 1
 
 
 def prior(cfg: ScenarioConfig, defensive: float = 0.1) -> Proposal:
     """The proposal that is the prior: g = N(0, I) (every weight 1)."""
     if not 0 < defensive < 1:
         raise ValueError(f"defensive: the prior's share must be in (0, 1), got {defensive}")
-    k = n_coordinates(cfg)
-    return Proposal(jnp.zeros(k), jnp.ones(k), jnp.asarray(defensive))
+    k, (_, K) = n_coordinates(cfg), _counts(cfg)
+    return Proposal(jnp.zeros(k), jnp.ones(k), jnp.full(K, 1.0 / K), jnp.asarray(defensive))
 
 
-def log_weight(proposal: Proposal, z: jax.Array, shapes: jax.Array, active: jax.Array) -> jax.Array:
-    """() log p/q of ONE scenario's normal coordinates z (I, k) (module docstring); shapes
-    (I, k) `shaping`; active (I,). A scenario without intruders is the prior's: 0."""
-    per = -0.5 * ((z - proposal.mean) / proposal.scale) ** 2 - jnp.log(proposal.scale) + 0.5 * z**2
+def _log_count_ratio(cfg: ScenarioConfig, proposal: Proposal, n) -> jax.Array:
+    """() log p(n)/q(n) of an intruder count n: the family's uniform p over its counts,
+    q = α·p + (1 − α)·r."""
+    lo, K = _counts(cfg)
+    alpha = proposal.defensive
+    return -jnp.log(alpha + (1 - alpha) * K * proposal.count[n - lo])
+
+
+def log_weight(cfg: ScenarioConfig, proposal: Proposal, z: jax.Array, shapes: jax.Array,
+               active: jax.Array) -> jax.Array:
+    """() log p/q of ONE scenario's intruder count and normal coordinates z (I, k) (module
+    docstring); shapes (I, k) `shaping`; active (I,): the first `count` intruders."""
+    u = (z - proposal.mean) / proposal.scale
+    # log t_ν(z; mean, scale) - log φ(z), the t's constant against the normal's
+    per = (-(DF + 1) / 2 * jnp.log1p(u**2 / DF) - jnp.log(proposal.scale) + 0.5 * z**2 + LOG_T_CONSTANT)
     ratio = jnp.sum(jnp.where(shapes, per, 0.0), -1)  # (I,) log g/φ
     n = jnp.sum(active)
     mean = logsumexp(jnp.where(active, ratio, -jnp.inf)) - jnp.log(jnp.maximum(n, 1))
     alpha = proposal.defensive
-    return jnp.where(n > 0, -jnp.logaddexp(jnp.log(alpha), jnp.log1p(-alpha) + mean), 0.0)
+    geometry = jnp.where(n > 0, -jnp.logaddexp(jnp.log(alpha), jnp.log1p(-alpha) + mean), 0.0)
+    return geometry + _log_count_ratio(cfg, proposal, n)
 
 
 def propose(cfg: ScenarioConfig, proposal: Proposal, key, draws: IntruderDraws, active):
     """ONE scenario's intruders drawn from the proposal, given the family's own draws of
-    them (I,) and which are active (I,): (the draws, their normal coordinates (I, k), the
-    log-weight ()). An intruder not boosted keeps the family's draws exactly."""
-    k_mix, k_pick, k_g = jax.random.split(key, 3)
+    every intruder slot (I,) and which of them it made active (I,): (the draws, which are
+    active now (I,), their normal coordinates (I, k), the log-weight ()). The count is the
+    family's with probability α, else drawn from r; an intruder not boosted keeps the
+    family's draws exactly, so a scenario the proposal leaves alone is the family's."""
+    k_prior, k_count, k_mix, k_pick, k_g = jax.random.split(key, 5)
+    lo, _ = _counts(cfg)
+    fitted = lo + jax.random.categorical(k_count, jnp.log(proposal.count))
+    count = jnp.where(jax.random.uniform(k_prior) < proposal.defensive, jnp.sum(active), fitted)
+    active = jnp.arange(active.shape[0]) < count
     z0 = to_normal(cfg, draws)
     boost = (jax.random.uniform(k_mix) >= proposal.defensive) & jnp.any(active)
     pick = jax.random.categorical(k_pick, jnp.where(active, 0.0, -jnp.inf))
-    g = proposal.mean + proposal.scale * jax.random.normal(k_g, proposal.mean.shape, z0.dtype)
+    g = proposal.mean + proposal.scale * jax.random.t(k_g, DF, proposal.mean.shape, z0.dtype)
     boosted = boost & (jnp.arange(active.shape[0]) == pick)  # (I,)
     z = jnp.where(boosted[:, None], g, z0)
     drawn = from_normal(cfg, draws, z)
     keep = lambda new, old: jnp.where(boosted.reshape(boosted.shape + (1,) * (old.ndim - 1)), new, old)
     drawn = jax.tree_util.tree_map(keep, drawn, draws)
-    return drawn, z, log_weight(proposal, z, shaping(cfg, draws), active)
+    return drawn, active, z, log_weight(cfg, proposal, z, shaping(cfg, draws), active)
 
 
-def refit(proposal: Proposal, z, shapes, closest, score, log_w, threshold: float = 1.0, rho: float = 0.1,
-          smoothing: float = 0.7, floor: float = 0.05):
+def refit(cfg: ScenarioConfig, proposal: Proposal, z, shapes, closest, count, score, log_w, threshold: float = 1.0,
+          rho: float = 0.1, smoothing: float = 0.7, floor: float = 0.05):
     """One cross-entropy round from n samples of the last proposal: z (n, I, k) their
     normal coordinates, shapes (n, I, k) `shaping`, closest (n,) int the intruder of each
-    one's closest approach, score (n,) that approach in failure-cylinder units, log_w (n,).
-    Returns (the refit proposal, the level). g's mean and scale move `smoothing` of the
-    way to the weighted elite's (a coordinate no elite sample has keeps its fit), its scale
-    at least `floor`; numpy, float64."""
+    one's closest approach, count (n,) int their intruder counts, score (n,) that approach
+    in failure-cylinder units, log_w (n,). Returns (the refit proposal, the level). g's
+    mean and scale, and the counts' r, move `smoothing` of the way to the weighted elite's
+    (a coordinate no elite sample has keeps its fit), g's scale at least `floor`; numpy,
+    float64."""
     z, shapes, score, log_w = (np.asarray(a, np.float64) for a in (z, shapes, score, log_w))
     level = max(float(np.quantile(score, rho)), threshold)
+    lo, K = _counts(cfg)
+    elite = np.where(score <= level, np.exp(log_w - np.max(log_w)), 0.0)
+    histogram = np.bincount(np.asarray(count) - lo, weights=elite, minlength=K)[:K]
+    r = np.asarray(proposal.count, np.float64)
+    if histogram.sum() > 0:
+        r = smoothing * histogram / histogram.sum() + (1 - smoothing) * r
     rows = np.arange(len(score))
     zc, sc = z[rows, np.asarray(closest)], shapes[rows, np.asarray(closest)]  # (n, k)
-    w = np.where(score <= level, np.exp(log_w - np.max(log_w)), 0.0)[:, None] * sc
+    w = elite[:, None] * sc
     total = w.sum(0)
     seen = total > 0
     safe = np.where(seen, total, 1.0)
     mean = (w * zc).sum(0) / safe
-    scale = np.sqrt((w * (zc - mean) ** 2).sum(0) / safe)
+    scale = np.sqrt((w * (zc - mean) ** 2).sum(0) / safe * (DF - 2) / DF)  # a t_ν of the elite's variance
     old_mean, old_scale = np.asarray(proposal.mean, np.float64), np.asarray(proposal.scale, np.float64)
     mean = np.where(seen, smoothing * mean + (1 - smoothing) * old_mean, old_mean)
     scale = np.where(seen, np.maximum(smoothing * scale + (1 - smoothing) * old_scale, floor), old_scale)
     dtype = np.asarray(proposal.mean).dtype
-    return Proposal(jnp.asarray(mean, dtype), jnp.asarray(scale, dtype), proposal.defensive), level
+    fitted = Proposal(jnp.asarray(mean, dtype), jnp.asarray(scale, dtype), jnp.asarray(r, dtype), proposal.defensive)
+    return fitted, level
 
 
 def estimate(failed, log_w) -> dict:
@@ -208,13 +254,14 @@ class Sampled:
     """Scenarios drawn from a proposal and flown (leading axis n): nmac, well_clear_loss:
     (n,) bool, whether the flight had one; score: (n,) its closest approach to a TRUE
     intruder in units of the failure cylinder (FAR without intruders); closest: (n,) int
-    that intruder; z, shapes: (n, I, k) the intruders' normal coordinates and `shaping`;
-    log_weight: (n,) log p/q."""
+    that intruder; count: (n,) int the intruders; z, shapes: (n, I, k) the intruders'
+    normal coordinates and `shaping`; log_weight: (n,) log p/q."""
 
     nmac: jax.Array
     well_clear_loss: jax.Array
     score: jax.Array
     closest: jax.Array
+    count: jax.Array
     z: jax.Array
     shapes: jax.Array
     log_weight: jax.Array
@@ -228,8 +275,9 @@ def _drawn(setup: Setup, proposal: Proposal, key, index):
     cfg = setup.scenario
     base, draws, noise = context(setup, key, index)
     k = jax.random.fold_in(jax.random.fold_in(key, PROPOSAL_STREAM), index)
-    drawn, z, log_w = propose(cfg, proposal, k, draws, base.intruder_active)
-    return with_draws(cfg, base, drawn, noise), z, shaping(cfg, draws), log_w
+    drawn, active, z, log_w = propose(cfg, proposal, k, draws, base.intruder_active)
+    scenario = dataclasses.replace(with_draws(cfg, base, drawn, noise), intruder_active=active)
+    return scenario, z, shaping(cfg, draws), log_w
 
 
 @partial(jax.jit, static_argnames=("setup", "n", "cylinder"))
@@ -250,7 +298,8 @@ def sample(setup: Setup, proposal: Proposal, key, start, n: int, cylinder: tuple
             scenarios, out.flight.states)  # (n, I)
         score = jnp.min(r, -1) if r.shape[-1] else jnp.full(r.shape[:1], FAR)
         closest = jnp.argmin(r, -1) if r.shape[-1] else jnp.zeros(r.shape[:1], jnp.int32)
-        return Sampled(out.metrics.nmac > 0, out.metrics.well_clear_loss > 0, score, closest, z, shapes, log_w)
+        count = jnp.sum(scenarios.intruder_active, -1)
+        return Sampled(out.metrics.nmac > 0, out.metrics.well_clear_loss > 0, score, closest, count, z, shapes, log_w)
 
     return pipeline.each(setup, group, start + jnp.arange(n))
 
@@ -348,15 +397,15 @@ def run_importance(setup: Setup, rcfg: ImportanceConfig, key, advance=lambda n: 
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
 
     failed = lambda got: got.nmac if rcfg.failure == "nmac" else got.well_clear_loss
-    fit = lambda p: {"mean": np.asarray(p.mean).round(4).tolist(), "scale": np.asarray(p.scale).round(4).tolist()}
+    fit = lambda p: {name: np.asarray(getattr(p, name)).round(4).tolist() for name in ("mean", "scale", "count")}
     proposal, rounds = prior(cfg, rcfg.defensive), []
     for _ in range(rcfg.rounds):
         got = fly(proposal, rcfg.per_round)
         # the cylinder's own level: a flight that failed without entering it (an NMAC is
         # the same cylinder; a loss of well clear also counts its time to it) is elite too
         score = np.where(failed(got), np.minimum(got.score, 1.0), got.score)
-        proposal, level = refit(proposal, got.z, got.shapes, got.closest, score, got.log_weight, 1.0, rcfg.rho,
-                                rcfg.smoothing)
+        proposal, level = refit(cfg, proposal, got.z, got.shapes, got.closest, got.count, score, got.log_weight, 1.0,
+                                rcfg.rho, rcfg.smoothing)
         rounds.append({"level": level, "failures": int(np.sum(failed(got))), **fit(proposal)})
     got = fly(proposal, rcfg.samples)
     out = {"estimate": estimate(failed(got), got.log_weight), "evaluations": start, "rounds": rounds,
