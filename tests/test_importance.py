@@ -87,6 +87,7 @@ def test_the_weights_are_the_density_ratio_of_the_sampler_and_bounded(mean, scal
     assert np.all(np.isfinite(log_w)) and np.all(log_w <= -2 * math.log(alpha) + 1e-5)
     w = np.exp(log_w)
     assert abs(w.mean() - 1.0) < 0.05, w.mean()
+    assert np.all(np.asarray(weights(imp.family(MIXED))) == 0.0)  # Monte Carlo: the family itself
     if mean == 60.0:
         # counts 0-2 have q = α/4, 3 has α/4 + 1 - α; a geometry of the family weighs 1/α, g's ~0
         count_ratio = np.array([1 / alpha, 1 / alpha, 1 / alpha, 0.25 / (alpha / 4 + 1 - alpha)])

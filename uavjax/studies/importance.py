@@ -134,11 +134,19 @@ def _counts(cfg: ScenarioConfig) -> tuple[int, int]:
 
 
 def prior(cfg: ScenarioConfig, defensive: float = 0.1) -> Proposal:
-    """The proposal that is the prior: g = N(0, I) (every weight 1)."""
+    """The first round's proposal: r the family's uniform counts, g standard t's (location 0,
+    scale 1: the prior's place, heavier tails)."""
     if not 0 < defensive < 1:
         raise ValueError(f"defensive: the prior's share must be in (0, 1), got {defensive}")
     k, (_, K) = n_coordinates(cfg), _counts(cfg)
     return Proposal(jnp.zeros(k), jnp.ones(k), jnp.full(K, 1.0 / K), jnp.asarray(defensive))
+
+
+def family(cfg: ScenarioConfig) -> Proposal:
+    """The family itself (α = 1: every scenario as the family draws it, every weight 1):
+    Monte Carlo through the same code."""
+    k, (_, K) = n_coordinates(cfg), _counts(cfg)
+    return Proposal(jnp.zeros(k), jnp.ones(k), jnp.full(K, 1.0 / K), jnp.asarray(1.0))
 
 
 def _log_count_ratio(cfg: ScenarioConfig, proposal: Proposal, n) -> jax.Array:
@@ -312,8 +320,8 @@ class ImportanceConfig:
     """How P(failure) is estimated (`run_importance`).
 
     failure: "nmac" (500 ft / 100 ft) or "well_clear" (the setup's well-clear cylinder);
-    rounds: cross-entropy rounds fitting the proposal, per_round scenarios each; samples:
-    the scenarios of the final estimate; rho: the elite's share of a round; defensive: α,
+    rounds: cross-entropy rounds fitting the proposal, per_round scenarios each (0: no
+    proposal, the estimate is Monte Carlo's); samples: the scenarios of the final estimate; rho: the elite's share of a round; defensive: α,
     the prior's share of the proposal; smoothing: how far each round moves the fit;
     monte_carlo: scenarios of a plain Monte Carlo estimate beside it (0: none); chunk:
     scenarios flown at a time (per_round, samples and monte_carlo are multiples of it:
@@ -363,9 +371,9 @@ def cylinder_of(rcfg: ImportanceConfig, safety) -> tuple[float, float]:
 
 def run_importance(setup: Setup, rcfg: ImportanceConfig, key, advance=lambda n: None, folder=None) -> dict:
     """P(failure) of the setup's planner on its encounter family: `rounds` cross-entropy
-    rounds from the prior, then `samples` scenarios of the fitted proposal (module
-    docstring), and with `monte_carlo` a plain Monte Carlo estimate on scenarios of its
-    own. Each phase draws the family's next scenarios (the contexts never repeat).
+    rounds from `prior`, then `samples` scenarios of the fitted proposal (module
+    docstring; without rounds, of the `family`: Monte Carlo), and with `monte_carlo` a
+    plain Monte Carlo estimate on scenarios of its own. Each phase draws the family's next scenarios (the contexts never repeat).
     advance(n): called after every chunk of n scenarios flown. folder: where each chunk's
     `Sampled` is written (atomically) and, on a rerun of the same settings, read back
     instead of flown again (a round's fit follows from its chunks, so an interrupted run
@@ -398,7 +406,7 @@ def run_importance(setup: Setup, rcfg: ImportanceConfig, key, advance=lambda n: 
 
     failed = lambda got: got.nmac if rcfg.failure == "nmac" else got.well_clear_loss
     fit = lambda p: {name: np.asarray(getattr(p, name)).round(4).tolist() for name in ("mean", "scale", "count")}
-    proposal, rounds = prior(cfg, rcfg.defensive), []
+    proposal, rounds = (prior(cfg, rcfg.defensive) if rcfg.rounds else family(cfg)), []
     for _ in range(rcfg.rounds):
         got = fly(proposal, rcfg.per_round)
         # the cylinder's own level: a flight that failed without entering it (an NMAC is
@@ -411,6 +419,6 @@ def run_importance(setup: Setup, rcfg: ImportanceConfig, key, advance=lambda n: 
     out = {"estimate": estimate(failed(got), got.log_weight), "evaluations": start, "rounds": rounds,
            "failure": rcfg.failure}
     if rcfg.monte_carlo:
-        mc = fly(prior(cfg, rcfg.defensive), rcfg.monte_carlo)
-        out["monte_carlo"] = estimate(failed(mc), np.zeros(rcfg.monte_carlo))
+        mc = fly(family(cfg), rcfg.monte_carlo)
+        out["monte_carlo"] = estimate(failed(mc), mc.log_weight)
     return out
