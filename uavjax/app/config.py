@@ -129,8 +129,8 @@ class EvalSchema:
 
 
 @dataclass
-class FalsifyJobSchema:
-    """Top level of `uavjax falsify`: the eval's groups and the search's settings."""
+class SearchJobSchema:
+    """The keys `uavjax falsify` and `uavjax risk` share: the eval's groups and the run's."""
 
     seed: int = 0
     progress: bool = True
@@ -141,22 +141,19 @@ class FalsifyJobSchema:
     adsb: Any = MISSING
     tracking: Any = MISSING
     safety: Any = MISSING
+
+
+@dataclass
+class FalsifyJobSchema(SearchJobSchema):
+    """Top level of `uavjax falsify`: the shared keys and the search's settings."""
+
     falsify: Any = field(default_factory=lambda: schema(FalsifyConfig)())
 
 
 @dataclass
-class RiskJobSchema:
-    """Top level of `uavjax risk`: the eval's groups and the estimator's settings."""
+class RiskJobSchema(SearchJobSchema):
+    """Top level of `uavjax risk`: the shared keys and the estimator's settings."""
 
-    seed: int = 0
-    progress: bool = True
-    plot: bool = True
-    resume: bool = True
-    scenario: Any = MISSING
-    planner: Any = MISSING
-    adsb: Any = MISSING
-    tracking: Any = MISSING
-    safety: Any = MISSING
     importance: Any = field(default_factory=lambda: schema(ImportanceConfig)())
 
 
