@@ -1,7 +1,7 @@
 """P(NMAC) by adaptive importance sampling against Monte Carlo, on the default encounter
 family, with the eval's default planner (the closed loop) unless told otherwise.
 
-Both go through `uavjax.studies.importance.run` (the same flights, the same compile):
+Both go through `uavjax.studies.importance.run_importance` (the same flights, the same compile):
 a Monte Carlo reference of `--reference` scenarios (its own per-sample variance says how
 many scenarios Monte Carlo needs for a 95 % interval of ±20 % relative on P(NMAC)), then
 `--rounds` cross-entropy rounds of `--per-round` scenarios and `--samples` scenarios of the
