@@ -1,6 +1,7 @@
 """Falsification: the search coordinates against the family's own draws, gradients of the
 objective against finite differences, the search against a closed-form worst heading, the
-failures' bundle replayed by the eval, resuming, and the causes against hand-built cases."""
+cross-entropy method against Monte Carlo, the failures' bundle replayed by the eval,
+resuming, and the causes against hand-built cases."""
 
 import dataclasses
 import math
@@ -13,7 +14,7 @@ import pytest
 import verify
 from uavjax.app.falsify_job import cause_of, decide, falsify, search
 from uavjax.plan.pipeline import fly_scenario, run_one
-from uavjax.sim.scenario import ScenarioConfig, bundled, sample_encounter, sample_one
+from uavjax.sim.scenario import IntruderDraws, ScenarioConfig, bundled, sample_encounter, sample_one, with_draws
 from uavjax.sim.setup import PlannerConfig, Setup
 from uavjax.studies.falsify import (
     FalsifyConfig,
@@ -54,6 +55,35 @@ def test_monte_carlo_is_the_eval_of_the_family(tmp_path):
     nmac = jax.jit(jax.vmap(lambda i: run_one(STRAIGHT, KEY, i).metrics.nmac))(jnp.arange(8))
     assert 0 < len(res["failures"]["index"]) < 8
     np.testing.assert_array_equal(np.sort(res["failures"]["index"]), np.flatnonzero(np.asarray(nmac) > 0))
+
+
+def test_the_cross_entropy_method_finds_more_failures_than_monte_carlo_that_replay_and_resume(tmp_path):
+    """Where a hit is rare (a 400-m miss σ against the straight planner), 5 rounds of 32:
+    the cross-entropy method's failures outnumber Monte Carlo's (measured: 65 against 31;
+    29 with the proposal never refit), each in a context of its own; each is an NMAC again
+    when its recorded draws are flown by the eval's pipeline; and a search resumed from its
+    saved state (the proposal's included) finds what the uninterrupted one found."""
+    wide = dataclasses.replace(SMALL, miss_distance=400.0)
+    setup = Setup(scenario=wide, planner=PlannerConfig(name="straight"))
+    fcfg = FalsifyConfig(method="cem", starts=32, budget_s=0, rounds=5)
+    summary = falsify(setup, fcfg, 0, tmp_path, progress=False, plot=True)
+    n_cem, n_mc = (summary["methods"][m]["failures"] for m in ("cem", "monte_carlo"))
+    assert n_cem > 1.5 * n_mc > 0, (n_cem, n_mc)
+    assert (tmp_path / "falsify.png").exists()
+    found = search(setup, fcfg, "cem", 0, tmp_path / "search-cem")["failures"]  # read back: its rounds are done
+    assert len(found["index"]) == n_cem
+    assert len(set(found["index"].tolist())) == len(found["index"])
+    draws = IntruderDraws(**{f.name: jnp.asarray(found[f"draw_{f.name}"]) for f in dataclasses.fields(IntruderDraws)})
+
+    def again(i, d):
+        base, _, noise = context(setup, KEY, i)
+        return fly_scenario(setup, with_draws(wide, base, d, noise), KEY, i).metrics.nmac
+
+    assert np.all(np.asarray(jax.jit(jax.vmap(again))(jnp.asarray(found["index"]), draws)) > 0)
+    search(setup, dataclasses.replace(fcfg, rounds=3), "cem", 0, tmp_path / "resumed")
+    resumed = search(setup, fcfg, "cem", 0, tmp_path / "resumed")
+    for k in ("index", "closest", "draw_miss"):
+        np.testing.assert_array_equal(resumed["failures"][k], found[k])
 
 
 @pytest.mark.parametrize("planner", [PlannerConfig(name="straight"),
@@ -227,7 +257,8 @@ def test_bad_falsify_settings_are_one_line_errors(capsys, monkeypatch):
     monkeypatch.setattr("sys.argv", ["uavjax", "falsify"])
     for override, field in (("falsify.failure=crash", "falsify.failure"), ("falsify.starts=0", "falsify.starts"),
                             ("falsify.search=[wind]", "falsify.search"), ("scenario=replay", "scenario.family"),
-                            ("falsify.gradient=full planner=choice", "falsify.gradient")):
+                            ("falsify.gradient=full planner=choice", "falsify.gradient"),
+                            ("falsify.method=newton", "falsify.method"), ("falsify.elite=1.5", "falsify.elite")):
         with pytest.raises(SystemExit) as e:
             _precheck(override.split(), "falsify")
         assert e.value.code == 2

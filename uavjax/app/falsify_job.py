@@ -1,11 +1,13 @@
 """The `uavjax falsify` job: search the encounter family for the encounters that break the
-planner (`uavjax.studies.falsify`), and sample it by Monte Carlo for the same wall-clock.
+planner (`uavjax.studies.falsify`: `falsify.method` gradient or cem), and sample it by
+Monte Carlo for the same wall-clock.
 
 Each search runs rounds of `falsify.starts` chains; after every round its confirmed
 failures (context index, intruder draws, the ADS-B noise draws where the search moved
 them, and for a planner with a plan a certify bundle each, for `uavjax certify`) are
-written atomically under `search-gradient/` and `search-monte_carlo/`, and the chains'
-state every `CHECKPOINT_S` s, so an interrupted run resumes where it stopped. At the end:
+written atomically under `search-<method>/` and `search-monte_carlo/`, and the chains'
+state (the cross-entropy proposal's too) every `CHECKPOINT_S` s, so an interrupted run
+resumes where it stopped. At the end:
 `failures.csv` (one row per confirmed failure: its parameters, minimum separation,
 log-prior and cause), `failures.npz` (the failures as the bundle scenario family:
 `uavjax eval scenario.family=bundle scenario.bundle=…/failures.npz seed=…` replays them
@@ -29,15 +31,22 @@ from verify import write_atomic
 from ..records import fingerprint, job_status, write_csv, write_json_atomic
 from . import certified
 
-METHODS = ("gradient", "monte_carlo")
 CAUSES = ("tracking", "lookahead", "planner", "unavoidable", "plan_violated", "between_steps", "no_avoidance")
 VIOLATED = 1e-3  # m (or m/s): a relaxed plan's violation above which it broke its own MILP
 
 
+def searched(fcfg) -> str:
+    """The method `falsify.method` names, as its folder and summary call it."""
+    return {"gradient": "gradient", "cem": "cem", "mc": "monte_carlo"}[fcfg.method]
+
+
 def _method_config(fcfg, method: str):
-    """Monte Carlo is the same loop with one evaluation per chain, no gradient."""
-    return fcfg if method == "gradient" else dataclasses.replace(fcfg, iterations=1, gradient="frozen",
-                                                                   likelihood_weight=0.0, aim_steps=0)
+    """Monte Carlo and the cross-entropy method are the same loop with one evaluation per
+    chain, no gradient (the cross-entropy method draws each chain from its proposal)."""
+    if method == "gradient":
+        return fcfg
+    # one static config for both: they run one compiled program
+    return dataclasses.replace(fcfg, method="mc", iterations=1, gradient="frozen", likelihood_weight=0.0, aim_steps=0)
 
 
 def _leaves(tree) -> list[np.ndarray]:
@@ -57,16 +66,18 @@ def _restore(template, leaves):
 
 def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, resume: bool = True,
            n_worst: int = 3) -> dict:
-    """Run one search (`method`: gradient or monte_carlo) into `folder`; returns its record:
+    """Run one search (`method`: gradient, cem or monte_carlo) into `folder`; returns its record:
     the failures (flat numpy arrays, one entry per failure), the `n_worst` closest ones
     whole (scenario and flight, for the figure), the history (elapsed s, evaluations,
     failures, closest separation so far) and the timing. Chains start at context
     scenarios 0, 1, 2, ... of `seed`. Failures are saved every round; the chains' state
     at most every `CHECKPOINT_S` seconds (a resumed search redoes the rounds after it,
-    with the same results)."""
+    with the same results). The search's time counts the evaluations, the fresh chains'
+    starts and the cross-entropy refit, not the writing of the failures."""
     import jax
     import jax.numpy as jnp
 
+    from ..studies import importance
     from ..studies.falsify import moves_noise, start_chains
 
     cfg = _method_config(fcfg, method)
@@ -77,8 +88,14 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
     tag = fingerprint(setup, identity, seed, method)
     state_path = folder / f"state-{tag}.npz"
     key = jax.random.key(seed)
+    proposal = importance.prior(setup.scenario, cfg.defensive) if method == "cem" else None
     t0 = time.perf_counter()
-    z, opt = start_chains(setup, cfg, key, jnp.arange(S))
+    start = lambda index: start_chains(setup, cfg, key, index,
+                                       None if proposal is None else importance.boosted(setup, proposal, key, index))
+    z, opt = start(jnp.arange(S))
+    if proposal is not None:  # the refit's program, compiled before the search's time starts
+        draws = importance.boosted(setup, proposal, key, jnp.arange(S))
+        importance.scored(setup.scenario, proposal, draws, jnp.ones(draws.target.shape, bool))
     compile_s = time.perf_counter() - t0
     index, iteration = np.arange(S), np.zeros(S, int)
     next_index, rounds, elapsed, evaluations = S, 0, 0.0, 0
@@ -86,9 +103,10 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
     worst: list[dict] = []
     if resume and state_path.exists():
         with np.load(state_path) as f:
-            n_z = len(jax.tree_util.tree_leaves(z))
+            n_z, n_opt = len(jax.tree_util.tree_leaves(z)), len(jax.tree_util.tree_leaves(opt))
             leaves = [f[f"leaf_{k}"] for k in range(len(f.files)) if f"leaf_{k}" in f.files]
-            z, opt = _restore(z, leaves[:n_z]), _restore(opt, leaves[n_z:])
+            z, opt = _restore(z, leaves[:n_z]), _restore(opt, leaves[n_z:n_z + n_opt])
+            proposal = _restore(proposal, leaves[n_z + n_opt:])
             index, iteration = f["index"], f["iteration"]
             next_index, rounds, elapsed, evaluations = (int(f["next_index"]), int(f["rounds"]), float(f["elapsed"]),
                                                         int(f["evaluations"]))
@@ -107,7 +125,7 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
     def save_state():
         state = {"index": index, "iteration": iteration, "next_index": next_index, "rounds": rounds,
                  "elapsed": elapsed, "evaluations": evaluations, "n_worst": len(worst),
-                 **{f"leaf_{k}": a for k, a in enumerate(_leaves(z) + _leaves(opt))},
+                 **{f"leaf_{k}": a for k, a in enumerate(_leaves(z) + _leaves(opt) + _leaves(proposal))},
                  **{f"history_{k}": np.asarray(v) for k, v in history.items()},
                  **{f"worst{j}_{k}": v for j, w in enumerate(worst) for k, v in w.items()}}
         write_atomic(state_path, lambda f: np.savez(f, **state))
@@ -133,6 +151,9 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
             failures.append(record)
             n_failures += rows.size
             worst = _closest(worst + _whole(ev, rows, method), n_worst)
+        t = time.perf_counter()  # writing the failures above is not the search's time; what follows is
+        if proposal is not None:
+            proposal = _refit(setup.scenario, cfg, proposal, ev)
         # a chain that failed, or spent its iterations, starts afresh at the next context
         iteration = iteration + 1
         fresh = failed | (iteration >= cfg.iterations)
@@ -142,11 +163,12 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
             index[fresh] = np.arange(next_index, next_index + n_fresh)
             next_index += n_fresh
             iteration[fresh] = 0
-            z_new, opt_new = start_chains(setup, cfg, key, jnp.asarray(index))
+            z_new, opt_new = start(jnp.asarray(index))
             pick = lambda a, b: jnp.where(jnp.asarray(fresh).reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
             z_next = jax.tree_util.tree_map(pick, z_next, z_new)
             opt_next = jax.tree_util.tree_map(pick, opt_next, opt_new)
-        z, opt = z_next, opt_next
+        z, opt = jax.block_until_ready((z_next, opt_next))
+        elapsed += time.perf_counter() - t
         rounds += 1
         best = min(float(np.min(ev.closest)), history["closest"][-1] if history["closest"] else math.inf)
         for k, v in (("elapsed_s", elapsed), ("evaluations", evaluations), ("failures", n_failures),
@@ -163,6 +185,20 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
 
 
 CHECKPOINT_S = 10.0  # s between saves of the chains' state (failures are saved every round)
+
+
+def _refit(cfg, fcfg, proposal, ev):
+    """The cross-entropy proposal refit to one round's candidates `ev` (each drawn from
+    `proposal`): its geometry only, the intruder count staying the family's (a failure's
+    context is a scenario of the family, so that it replays as a bundle)."""
+    from ..studies import importance
+
+    active = ev.scenario.intruder_active
+    z, shapes, log_w = importance.scored(cfg, proposal, ev.draws, active)
+    score = np.where(ev.failed, np.minimum(ev.closest, 1.0), ev.closest)
+    fitted, _ = importance.refit(cfg, proposal, z, shapes, ev.intruder, np.sum(active, -1), score, log_w, 1.0,
+                                 fcfg.elite, fcfg.smoothing)
+    return dataclasses.replace(fitted, count=proposal.count)
 
 
 @lru_cache(maxsize=8)
@@ -318,14 +354,14 @@ def _fill_noise(setup, seed: int, rows: list[dict]) -> None:
 
 def falsify(setup, fcfg, seed: int, out_dir: Path, progress: bool = True, plot: bool = True,
             resume: bool = True, replay: str = "") -> dict:
-    """The gradient search and (falsify.monte_carlo) Monte Carlo for the same wall-clock,
-    into `out_dir`; returns the summary. `replay`: the overrides that select this run's
-    scenario, planner and models, for the replay command the summary prints."""
+    """The search `falsify.method` names and (falsify.monte_carlo) Monte Carlo for the same
+    wall-clock, into `out_dir`; returns the summary. `replay`: the overrides that select
+    this run's scenario, planner and models, for the replay command the summary prints."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = Console(stderr=True)
-    methods = METHODS if fcfg.monte_carlo else METHODS[:1]
+    methods = [searched(fcfg)] + (["monte_carlo"] if fcfg.monte_carlo and fcfg.method != "mc" else [])
     results = {}
     total = fcfg.budget_s or fcfg.rounds
     try:
@@ -369,7 +405,8 @@ def falsify(setup, fcfg, seed: int, out_dir: Path, progress: bool = True, plot: 
 
 def summarise(setup, fcfg, seed, results: dict, rows: list[dict], out_dir: Path, replay: str) -> dict:
     """Per method: failures, failures per minute, evaluations, the best log-prior and the
-    closest separation, the causes; the ratio of the rates; the replay command."""
+    closest separation, the causes; the ratio of the searched method's rate to Monte
+    Carlo's; the replay command."""
     per = {}
     for m, res in results.items():
         mine = [r for r in rows if str(r["method"]) == m]
@@ -380,15 +417,15 @@ def summarise(setup, fcfg, seed, results: dict, rows: list[dict], out_dir: Path,
                   "best_log_prior": max((float(r["log_prior"]) for r in mine), default=None),
                   "closest": min(res["history"]["closest"], default=None),
                   "causes": {c: sum(r["cause"] == c for r in mine) for c in CAUSES if any(r["cause"] == c for r in mine)}}
-    g, mc = per.get("gradient"), per.get("monte_carlo")
+    ours, mc = per.get(searched(fcfg)) if fcfg.method != "mc" else None, per.get("monte_carlo")
     ratio = None
-    if g and mc and g["per_min"] is not None and mc["per_min"]:
-        ratio = g["per_min"] / mc["per_min"]
+    if ours and mc and ours["per_min"] is not None and mc["per_min"]:
+        ratio = ours["per_min"] / mc["per_min"]
     command = (f"uavjax eval scenario.family=bundle scenario.bundle={out_dir / 'failures.npz'} "
                f"n_scenarios={len(rows)} seed={seed} {replay}".strip()) if rows else None
     return {"planner": setup.planner.name, "replan_s": setup.planner.replan, "failure": fcfg.failure,
-            "gradient": fcfg.gradient, "seed": seed, "starts": fcfg.starts, "iterations": fcfg.iterations,
-            "budget_s": fcfg.budget_s, "methods": per, "ratio": ratio, "replay": command,
+            "method": searched(fcfg), "gradient": fcfg.gradient, "seed": seed, "starts": fcfg.starts,
+            "iterations": fcfg.iterations, "budget_s": fcfg.budget_s, "methods": per, "ratio": ratio, "replay": command,
             "settings": dataclasses.asdict(fcfg)}
 
 
@@ -413,7 +450,8 @@ def print_summary(s: dict, console) -> None:
             t.add_row(f"  cause: {cause}", *[str(c["causes"].get(cause, 0)) for c in cols])
     console.print(t)
     if s["ratio"] is not None:
-        console.print(f"gradient search finds {s['ratio']:.2f}x the failures per minute of Monte Carlo")
+        name = {"gradient": "the gradient search", "cem": "the cross-entropy method"}[s["method"]]
+        console.print(f"{name} finds {s['ratio']:.2f}x the failures per minute of Monte Carlo")
     if s["replay"]:
         console.print(f"replay: {s['replay']}")
 

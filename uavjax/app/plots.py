@@ -113,8 +113,8 @@ def _top_view(ax, s: dict, states, airspace, dt: float = 1.0) -> None:
 
 def falsify_figure(path: Path, setup, rows: list[dict], results: dict, n_worst: int = 3) -> None:
     """`uavjax falsify`: the worst confirmed failures from above (`rows`: s_ their scenario
-    fields, f_states their flights; the closest approach marked), and the closest separation found so far against search time, gradient
-    search and Monte Carlo, with the confirmed failures found so far."""
+    fields, f_states their flights; the closest approach marked), and the closest separation found so far against search time, each
+    method's (gradient search, cross-entropy, Monte Carlo), with the confirmed failures so far."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -133,7 +133,7 @@ def falsify_figure(path: Path, setup, rows: list[dict], results: dict, n_worst: 
         ax.set_title(f"{str(r['method']).replace('_', ' ')}: scenario {int(r['s_index'])}, {r['cause']}\n"
                      f"closest {float(r['closest']):.2f} of the cylinder at {t * setup.scenario.dt:g} s", fontsize=9)
     ax = axes[-1]
-    colours = {"gradient": "tab:blue", "monte_carlo": "tab:gray"}
+    colours = {"gradient": "tab:blue", "cem": "tab:green", "monte_carlo": "tab:gray"}
     twin = ax.twinx()
     for m, res in results.items():
         h = res["history"]

@@ -21,6 +21,14 @@ of the current candidate. Every candidate is scored by the ordinary, non-smooth 
 (`pipeline.fly_scenario`); a failure counts once it confirms there, and its chain then
 starts afresh from the next context scenario, so failures are distinct encounters.
 `iterations=1` is Monte Carlo sampling of the family through the same code.
+
+`method="cem"` is the cross-entropy method instead (Rubinstein & Kroese, 2004): every
+round evaluates each chain once, at its context scenario with its intruders' geometry drawn
+from a proposal (`importance.boosted`: one intruder from a product of Student-t's in the
+draws' normal coordinates, a defensive share `defensive` as the family drew it), and refits
+the proposal to the round's elite (`importance.refit`: the `elite` share nearest to failing,
+or the failures once they are more). Each candidate is still a context scenario of its own
+with the family's discrete draws, so its failures are distinct and replay as the others do.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ from ..sim.scenario import IntruderDraws, Scenario, ScenarioConfig, sample_encou
 from ..sim.setup import Setup
 
 FAILURES = ("nmac", "well_clear", "separation")
+METHODS = ("gradient", "cem", "mc")
 GRADIENTS = ("frozen", "full")
 STEPS = ("polyak", "adam")
 SEARCHED = ("anchor_time", "miss", "speed", "heading", "turn_rate", "accel", "climb", "noise")
@@ -66,9 +75,16 @@ class FalsifyConfig:
     rounds: steps of the whole batch (0: until the budget); monte_carlo: also sample the
     family for the same wall-clock, the baseline; explain: how many failures, the worst
     first, SCIP decides the cause of when the plan violated its own MILP (planner or
-    unavoidable), within `explain_time_limit` s each.
+    unavoidable), within `explain_time_limit` s each. method: "gradient" (the search
+    above), "cem" (the cross-entropy method, module doc: elite its elite's share, smoothing
+    how far a round moves the proposal, defensive the family's share of it) or "mc" (Monte
+    Carlo alone).
     """
 
+    method: str = "gradient"
+    elite: float = 0.1
+    smoothing: float = 0.7
+    defensive: float = 0.1
     failure: str = "nmac"
     horizontal: float = 152.4
     vertical: float = 30.48
@@ -92,6 +108,13 @@ class FalsifyConfig:
         def bad(name, why):
             raise ValueError(f"falsify.{name}: {why}, got {getattr(self, name)!r}")
 
+        if self.method not in METHODS:
+            bad("method", f"must be one of {METHODS}")
+        for name in ("elite", "defensive"):
+            if not 0 < getattr(self, name) < 1:
+                bad(name, "must be in (0, 1)")
+        if not 0 < self.smoothing <= 1:
+            bad("smoothing", "must be in (0, 1]")
         if self.failure not in FAILURES:
             bad("failure", f"must be one of {FAILURES}")
         if self.gradient not in GRADIENTS:
@@ -366,16 +389,18 @@ def _update(fcfg: FalsifyConfig, grads: Search, opt_state, z: Search, smooth):
 
 
 @partial(jax.jit, static_argnames=("setup", "fcfg"))
-def start_chains(setup: Setup, fcfg: FalsifyConfig, key, index):
+def start_chains(setup: Setup, fcfg: FalsifyConfig, key, index, draws: IntruderDraws | None = None):
     """Chains starting at context scenarios `index` (S,): their coordinates and optimiser
     state. With `aim_steps` the draws first take that many steps against the UAVs'
     straight-line flight (a flight that does not depend on the intruders, so the steps
-    cost no evaluation): the encounter the planner then meets is aimed at its UAVs."""
+    cost no evaluation): the encounter the planner then meets is aimed at its UAVs.
+    draws: (S, I) intruder draws to start from instead of the contexts' own (the
+    cross-entropy method's, `importance.boosted`)."""
     cfg = setup.scenario
 
-    def one(i):
-        base, draws, noise = context(setup, key, i)
-        z = to_search(cfg, draws, noise)
+    def one(i, given):
+        base, own, noise = context(setup, key, i)
+        z = to_search(cfg, own if given is None else given, noise)
         if fcfg.aim_steps:
             line = straight(cfg, base).states
             f = jax.value_and_grad(lambda zz: objective(setup, fcfg, key, i, zz, line), has_aux=True)
@@ -388,7 +413,7 @@ def start_chains(setup: Setup, fcfg: FalsifyConfig, key, index):
             z = jax.lax.scan(step, (z, _optimizer(fcfg).init(z)), None, length=fcfg.aim_steps)[0][0]
         return z
 
-    z = jax.vmap(one)(index)
+    z = jax.vmap(one)(index, draws)
     z = jax.tree_util.tree_map(lambda a: jax.lax.convert_element_type(a, a.dtype), z)  # strong types: one compile
     return z, jax.vmap(_optimizer(fcfg).init)(z)
 

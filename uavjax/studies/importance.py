@@ -172,26 +172,34 @@ def log_weight(cfg: ScenarioConfig, proposal: Proposal, z: jax.Array, shapes: ja
     return geometry + _log_count_ratio(cfg, proposal, n)
 
 
+def boost(cfg: ScenarioConfig, proposal: Proposal, key, draws: IntruderDraws, active):
+    """The geometry half of the proposal for ONE scenario whose active intruders (I,) are
+    given: with probability 1 − α one of them, picked uniformly, drawn from g, the others
+    (and every one, with probability α) as the family drew them `draws` (I,). Returns (the
+    draws, their normal coordinates (I, k))."""
+    k_mix, k_pick, k_g = jax.random.split(key, 3)
+    z0 = to_normal(cfg, draws)
+    on = (jax.random.uniform(k_mix) >= proposal.defensive) & jnp.any(active)
+    pick = jax.random.categorical(k_pick, jnp.where(active, 0.0, -jnp.inf))
+    g = proposal.mean + proposal.scale * jax.random.t(k_g, DF, proposal.mean.shape, z0.dtype)
+    boosted = on & (jnp.arange(active.shape[0]) == pick)  # (I,)
+    z = jnp.where(boosted[:, None], g, z0)
+    keep = lambda new, old: jnp.where(boosted.reshape(boosted.shape + (1,) * (old.ndim - 1)), new, old)
+    return jax.tree_util.tree_map(keep, from_normal(cfg, draws, z), draws), z
+
+
 def propose(cfg: ScenarioConfig, proposal: Proposal, key, draws: IntruderDraws, active):
     """ONE scenario's intruders drawn from the proposal, given the family's own draws of
     every intruder slot (I,) and which of them it made active (I,): (the draws, which are
     active now (I,), their normal coordinates (I, k), the log-weight ()). The count is the
-    family's with probability α, else drawn from r; an intruder not boosted keeps the
-    family's draws exactly, so a scenario the proposal leaves alone is the family's."""
-    k_prior, k_count, k_mix, k_pick, k_g = jax.random.split(key, 5)
+    family's with probability α, else drawn from r; then `boost`. An intruder not boosted
+    keeps the family's draws exactly, so a scenario the proposal leaves alone is the family's."""
+    k_prior, k_count, k_geometry = jax.random.split(key, 3)
     lo, _ = _counts(cfg)
     fitted = lo + jax.random.categorical(k_count, jnp.log(proposal.count))
     count = jnp.where(jax.random.uniform(k_prior) < proposal.defensive, jnp.sum(active), fitted)
     active = jnp.arange(active.shape[0]) < count
-    z0 = to_normal(cfg, draws)
-    boost = (jax.random.uniform(k_mix) >= proposal.defensive) & jnp.any(active)
-    pick = jax.random.categorical(k_pick, jnp.where(active, 0.0, -jnp.inf))
-    g = proposal.mean + proposal.scale * jax.random.t(k_g, DF, proposal.mean.shape, z0.dtype)
-    boosted = boost & (jnp.arange(active.shape[0]) == pick)  # (I,)
-    z = jnp.where(boosted[:, None], g, z0)
-    drawn = from_normal(cfg, draws, z)
-    keep = lambda new, old: jnp.where(boosted.reshape(boosted.shape + (1,) * (old.ndim - 1)), new, old)
-    drawn = jax.tree_util.tree_map(keep, drawn, draws)
+    drawn, z = boost(cfg, proposal, k_geometry, draws, active)
     return drawn, active, z, log_weight(cfg, proposal, z, shaping(cfg, draws), active)
 
 
@@ -254,6 +262,28 @@ def needed(est: dict, relative: float = 0.2) -> float:
 
 
 PROPOSAL_STREAM = 0x15  # the proposal's draws: a stream of their own, apart from the family's
+
+
+@partial(jax.jit, static_argnames="setup")
+def boosted(setup: Setup, proposal: Proposal, key, index) -> IntruderDraws:
+    """(S, I) the intruder draws of context scenarios `index` (S,) of the run with root
+    `key`, their geometry drawn from the proposal and their count as drawn (`boost`): the
+    cross-entropy method's chains (`falsify.method=cem`: a failure's context stays a
+    scenario of the family, so that it replays as one)."""
+    def one(i):
+        base, draws, _ = context(setup, key, i)
+        k = jax.random.fold_in(jax.random.fold_in(key, PROPOSAL_STREAM), i)
+        return boost(setup.scenario, proposal, k, draws, base.intruder_active)[0]
+
+    return jax.vmap(one)(index)
+
+
+@partial(jax.jit, static_argnames="cfg")
+def scored(cfg: ScenarioConfig, proposal: Proposal, draws: IntruderDraws, active):
+    """What `refit` needs of scenarios whose intruder draws (S, I) (`active` (S, I)) the
+    proposal drew: their normal coordinates (S, I, k), `shaping` (S, I, k) and log-weights (S,)."""
+    z, shapes = to_normal(cfg, draws), shaping(cfg, draws)
+    return z, shapes, jax.vmap(lambda a, b, c: log_weight(cfg, proposal, a, b, c))(z, shapes, active)
 
 
 @jax.tree_util.register_dataclass
