@@ -3,7 +3,6 @@ run here, plan by plan; a batch killed half-way resumes without certifying a pla
 a corrupt bundle is one failed row and a non-zero exit."""
 
 import csv
-import os
 import re
 import signal
 import subprocess

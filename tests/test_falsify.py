@@ -59,10 +59,11 @@ def test_monte_carlo_is_the_eval_of_the_family(tmp_path):
 
 def test_the_cross_entropy_method_finds_more_failures_than_monte_carlo_that_replay_and_resume(tmp_path):
     """Where a hit is rare (a 400-m miss σ against the straight planner), 5 rounds of 32:
-    the cross-entropy method's failures outnumber Monte Carlo's (measured: 65 against 31;
-    29 with the proposal never refit), each in a context of its own; each is an NMAC again
-    when its recorded draws are flown by the eval's pipeline; and a search resumed from its
-    saved state (the proposal's included) finds what the uninterrupted one found."""
+    the cross-entropy method's failures outnumber Monte Carlo's (measured: 69 against 31;
+    29 with neither the proposal nor the selection ever refit), each in a context of its
+    own; each is an NMAC again when its recorded draws are flown by the eval's pipeline;
+    and a search resumed from its saved state (the proposal's and the selection's
+    included) finds what the uninterrupted one found."""
     wide = dataclasses.replace(SMALL, miss_distance=400.0)
     setup = Setup(scenario=wide, planner=PlannerConfig(name="straight"))
     fcfg = FalsifyConfig(method="cem", starts=32, budget_s=0, rounds=5)

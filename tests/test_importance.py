@@ -119,6 +119,38 @@ def test_importance_sampling_of_a_closed_form_failure_probability_is_calibrated_
     assert np.median(half) < 0.75 * monte_carlo, (np.median(half), monte_carlo)
 
 
+def test_the_selection_chooses_the_familys_contexts_at_the_rate_of_its_counts_mixture():
+    """Rejection sampling of the family's contexts by their counts (the cross-entropy
+    method's selection): the chosen contexts' count pairs have the frequencies of
+    q = α·p + (1 − α)·r_uavs·r_intruders (4,000 of them, within 4 binomial σ each), each
+    chosen one's log p/q is that of its counts, and choosing in two calls is choosing in
+    one. The refit is the weighted histogram of the elite's counts, smoothed."""
+    from uavjax.sim.setup import PlannerConfig, Setup
+
+    cfg = ScenarioConfig(dim=2, horizon=20, airspace=(2500.0, 2500.0), n_uavs=(1, 3), n_intruders=(0, 3), n_boxes=(0, 0),
+                         n_popups=(0, 0))
+    setup, key = Setup(scenario=cfg, planner=PlannerConfig(name="straight")), jax.random.key(5)
+    sel = imp.Selection(jnp.asarray([0.7, 0.2, 0.1]), jnp.asarray([0.0, 0.1, 0.3, 0.6]), jnp.asarray(0.2))
+    index, after, log_ratio = imp.select(setup, sel, key, 0, 4000)
+    assert len(set(index.tolist())) == 4000 and after == index[-1] + 1
+    uavs, intruders, _ = (np.asarray(a) for a in imp._candidates(setup, key, jnp.asarray(index)))
+    q = 0.2 / 12 + 0.8 * np.outer(sel.uavs, sel.intruders)
+    seen = np.zeros((3, 4))
+    np.add.at(seen, (uavs - 1, intruders), 1)
+    sigma = np.sqrt(4000 * q * (1 - q))
+    assert np.all(np.abs(seen - 4000 * q) <= 4 * sigma + 1), (seen, 4000 * q)
+    np.testing.assert_allclose(log_ratio, np.log((1 / 12) / q[uavs - 1, intruders]), rtol=1e-6)
+    first, middle, _ = imp.select(setup, sel, key, 0, 1500)
+    rest, _, _ = imp.select(setup, sel, key, middle, 2500)
+    np.testing.assert_array_equal(np.concatenate([first, rest]), index)
+    elite = np.zeros(4000)
+    elite[:10] = 1.0
+    fit = imp.refit_selection(cfg, sel, uavs, intruders, elite, smoothing=0.5)
+    np.testing.assert_allclose(fit.uavs, 0.5 * np.bincount(uavs[:10] - 1, minlength=3) / 10 + 0.5 * np.asarray(sel.uavs))
+    np.testing.assert_allclose(fit.intruders,
+                               0.5 * np.bincount(intruders[:10], minlength=4) / 10 + 0.5 * np.asarray(sel.intruders))
+
+
 def test_bad_proposal_settings_name_the_field():
     with pytest.raises(ValueError, match="defensive: the prior's share must be in"):
         imp.prior(DECIDED, defensive=0.0)

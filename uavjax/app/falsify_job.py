@@ -88,25 +88,30 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
     tag = fingerprint(setup, identity, seed, method)
     state_path = folder / f"state-{tag}.npz"
     key = jax.random.key(seed)
-    proposal = importance.prior(setup.scenario, cfg.defensive) if method == "cem" else None
+    cem = method == "cem"
+    proposal = importance.prior(setup.scenario, cfg.defensive) if cem else None
+    selection = importance.select_prior(setup.scenario, cfg.defensive) if cem else None
     t0 = time.perf_counter()
     start = lambda index: start_chains(setup, cfg, key, index,
                                        None if proposal is None else importance.boosted(setup, proposal, key, index))
-    z, opt = start(jnp.arange(S))
-    if proposal is not None:  # the refit's program, compiled before the search's time starts
-        draws = importance.boosted(setup, proposal, key, jnp.arange(S))
+    index, next_index = importance.select(setup, selection, key, 0, S)[:2] if cem else (np.arange(S), S)
+    z, opt = start(jnp.asarray(index))
+    if cem:  # the refit's program, compiled before the search's time starts
+        draws = importance.boosted(setup, proposal, key, jnp.asarray(index))
         importance.scored(setup.scenario, proposal, draws, jnp.ones(draws.target.shape, bool))
     compile_s = time.perf_counter() - t0
-    index, iteration = np.arange(S), np.zeros(S, int)
-    next_index, rounds, elapsed, evaluations = S, 0, 0.0, 0
+    iteration, rounds, elapsed, evaluations = np.zeros(S, int), 0, 0.0, 0
     history = {"elapsed_s": [], "evaluations": [], "failures": [], "closest": []}
     worst: list[dict] = []
     if resume and state_path.exists():
         with np.load(state_path) as f:
-            n_z, n_opt = len(jax.tree_util.tree_leaves(z)), len(jax.tree_util.tree_leaves(opt))
             leaves = [f[f"leaf_{k}"] for k in range(len(f.files)) if f"leaf_{k}" in f.files]
-            z, opt = _restore(z, leaves[:n_z]), _restore(opt, leaves[n_z:n_z + n_opt])
-            proposal = _restore(proposal, leaves[n_z + n_opt:])
+            parts = []
+            for template in (z, opt, proposal, selection):
+                n = len(jax.tree_util.tree_leaves(template))
+                parts.append(_restore(template, leaves[:n]))
+                leaves = leaves[n:]
+            z, opt, proposal, selection = parts
             index, iteration = f["index"], f["iteration"]
             next_index, rounds, elapsed, evaluations = (int(f["next_index"]), int(f["rounds"]), float(f["elapsed"]),
                                                         int(f["evaluations"]))
@@ -125,7 +130,8 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
     def save_state():
         state = {"index": index, "iteration": iteration, "next_index": next_index, "rounds": rounds,
                  "elapsed": elapsed, "evaluations": evaluations, "n_worst": len(worst),
-                 **{f"leaf_{k}": a for k, a in enumerate(_leaves(z) + _leaves(opt) + _leaves(proposal))},
+                 **{f"leaf_{k}": a for k, a in enumerate(_leaves(z) + _leaves(opt) + _leaves(proposal)
+                                                         + _leaves(selection))},
                  **{f"history_{k}": np.asarray(v) for k, v in history.items()},
                  **{f"worst{j}_{k}": v for j, w in enumerate(worst) for k, v in w.items()}}
         write_atomic(state_path, lambda f: np.savez(f, **state))
@@ -152,16 +158,19 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
             n_failures += rows.size
             worst = _closest(worst + _whole(ev, rows, method), n_worst)
         t = time.perf_counter()  # writing the failures above is not the search's time; what follows is
-        if proposal is not None:
-            proposal = _refit(setup.scenario, cfg, proposal, ev)
+        if cem:
+            proposal, selection = _refit(setup.scenario, cfg, proposal, selection, ev)
         # a chain that failed, or spent its iterations, starts afresh at the next context
         iteration = iteration + 1
         fresh = failed | (iteration >= cfg.iterations)
         n_fresh = int(fresh.sum())
         if n_fresh:
             index = index.copy()
-            index[fresh] = np.arange(next_index, next_index + n_fresh)
-            next_index += n_fresh
+            if cem:
+                index[fresh], next_index, _ = importance.select(setup, selection, key, next_index, n_fresh)
+            else:
+                index[fresh] = np.arange(next_index, next_index + n_fresh)
+                next_index += n_fresh
             iteration[fresh] = 0
             z_new, opt_new = start(jnp.asarray(index))
             pick = lambda a, b: jnp.where(jnp.asarray(fresh).reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
@@ -187,18 +196,23 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
 CHECKPOINT_S = 10.0  # s between saves of the chains' state (failures are saved every round)
 
 
-def _refit(cfg, fcfg, proposal, ev):
-    """The cross-entropy proposal refit to one round's candidates `ev` (each drawn from
-    `proposal`): its geometry only, the intruder count staying the family's (a failure's
-    context is a scenario of the family, so that it replays as a bundle)."""
+def _refit(cfg, fcfg, proposal, selection, ev):
+    """The cross-entropy method's geometry proposal and context selection refit to one
+    round's candidates `ev` (each chosen by `selection`, its geometry drawn from
+    `proposal`), weighted by their p/q. The proposal's own intruder count is not used: a
+    candidate is a context of the family with its counts as drawn (it replays as a bundle)."""
     from ..studies import importance
 
     active = ev.scenario.intruder_active
+    uavs, intruders = np.sum(ev.scenario.uav_active, -1), np.sum(active, -1)
     z, shapes, log_w = importance.scored(cfg, proposal, ev.draws, active)
+    log_w = np.asarray(log_w, np.float64) - importance.selection_log_ratio(cfg, selection, uavs, intruders)
     score = np.where(ev.failed, np.minimum(ev.closest, 1.0), ev.closest)
-    fitted, _ = importance.refit(cfg, proposal, z, shapes, ev.intruder, np.sum(active, -1), score, log_w, 1.0,
-                                 fcfg.elite, fcfg.smoothing)
-    return dataclasses.replace(fitted, count=proposal.count)
+    fitted, level = importance.refit(cfg, proposal, z, shapes, ev.intruder, intruders, score, log_w, 1.0, fcfg.elite,
+                                     fcfg.smoothing)
+    elite = np.where(score <= level, np.exp(log_w - np.max(log_w)), 0.0)
+    return (dataclasses.replace(fitted, count=proposal.count),
+            importance.refit_selection(cfg, selection, uavs, intruders, elite, fcfg.smoothing))
 
 
 @lru_cache(maxsize=8)

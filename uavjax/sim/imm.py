@@ -314,7 +314,7 @@ def track(cfg, model: ImmModel, pos, vel, received, keep_cov: bool = True) -> Tr
     (T, ..., d, 2, 2) is the fused per-axis covariance and mode_mean (T, ..., M, 4) /
     mode_cov (T, ..., M, 4, 4) the modes' horizontal estimates, which `forecast` and
     `ahead` predict from."""
-    T, batch, dim = pos.shape[0], pos.shape[1:-1], pos.shape[-1]
+    T, batch = pos.shape[0], pos.shape[1:-1]
     B = math.prod(batch)
     if B <= BLOCK:
         flat = lambda a: a.reshape(T, B, *a.shape[1 + len(batch):])

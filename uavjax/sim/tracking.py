@@ -28,7 +28,6 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import imm
 from .linear import (  # noqa: F401  (AxisModel, Track and transition are tracking's API too)

@@ -23,12 +23,13 @@ starts afresh from the next context scenario, so failures are distinct encounter
 `iterations=1` is Monte Carlo sampling of the family through the same code.
 
 `method="cem"` is the cross-entropy method instead (Rubinstein & Kroese, 2004): every
-round evaluates each chain once, at its context scenario with its intruders' geometry drawn
-from a proposal (`importance.boosted`: one intruder from a product of Student-t's in the
-draws' normal coordinates, a defensive share `defensive` as the family drew it), and refits
-the proposal to the round's elite (`importance.refit`: the `elite` share nearest to failing,
-or the failures once they are more). Each candidate is still a context scenario of its own
-with the family's discrete draws, so its failures are distinct and replay as the others do.
+round evaluates each chain once, at a context scenario chosen by its UAV and intruder
+counts (`importance.select`) with its intruders' geometry drawn from a proposal
+(`importance.boosted`: one intruder from a product of Student-t's in the draws' normal
+coordinates), each a defensive mixture with the family (its share `defensive`), and refits
+both to the round's elite (the `elite` share nearest to failing, or the failures once they
+are more). Each candidate is still a scenario of the family with its discrete draws, so
+its failures are distinct and replay as the others do.
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ class FalsifyConfig:
     first, SCIP decides the cause of when the plan violated its own MILP (planner or
     unavoidable), within `explain_time_limit` s each. method: "gradient" (the search
     above), "cem" (the cross-entropy method, module doc: elite its elite's share, smoothing
-    how far a round moves the proposal, defensive the family's share of it) or "mc" (Monte
+    how far a round moves its proposal and selection, defensive the family's share of each) or "mc" (Monte
     Carlo alone).
     """
 

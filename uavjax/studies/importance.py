@@ -51,7 +51,7 @@ from verify import write_atomic
 
 from ..plan import pipeline
 from ..records import fingerprint
-from ..sim.scenario import IntruderDraws, ScenarioConfig, with_draws
+from ..sim.scenario import IntruderDraws, ScenarioConfig, sample_encounter, with_draws
 from ..sim.setup import Setup
 from .falsify import FAR, _miss_sigma, _ranges, context, separation
 
@@ -234,6 +234,84 @@ def refit(cfg: ScenarioConfig, proposal: Proposal, z, shapes, closest, count, sc
     dtype = np.asarray(proposal.mean).dtype
     fitted = Proposal(jnp.asarray(mean, dtype), jnp.asarray(scale, dtype), jnp.asarray(r, dtype), proposal.defensive)
     return fitted, level
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Selection:
+    """The cross-entropy method's choice of context scenarios by their counts (falsification
+    only: a chosen context stays a scenario of the family, its counts as drawn): uavs: (U,),
+    intruders: (K,) the fit r over the family's UAV and intruder counts (`scenario.n_uavs`,
+    `scenario.n_intruders` lo..hi); defensive: () α, the family's share of the mixture
+    q = α·p + (1 − α)·r_uavs·r_intruders over the count pairs (p the family's, uniform)."""
+
+    uavs: jax.Array
+    intruders: jax.Array
+    defensive: jax.Array
+
+
+def select_prior(cfg: ScenarioConfig, defensive: float = 0.1) -> Selection:
+    """The family's own counts (r = p: every context taken)."""
+    U, K = cfg.n_uavs[1] - cfg.n_uavs[0] + 1, _counts(cfg)[1]
+    return Selection(jnp.full(U, 1.0 / U), jnp.full(K, 1.0 / K), jnp.asarray(defensive))
+
+
+def selection_log_ratio(cfg: ScenarioConfig, sel: Selection, uavs, intruders) -> np.ndarray:
+    """log q/p of count pairs (uavs, intruders) (...,) int."""
+    U, K = len(sel.uavs), len(sel.intruders)
+    r = (U * np.asarray(sel.uavs)[np.asarray(uavs) - cfg.n_uavs[0]]
+         * K * np.asarray(sel.intruders)[np.asarray(intruders) - cfg.n_intruders[0]])
+    alpha = float(sel.defensive)
+    return np.log(alpha + (1 - alpha) * r)
+
+
+SELECTION_STREAM = 0x5E  # the selection's acceptance draws: a stream of their own
+
+
+@partial(jax.jit, static_argnames="setup")
+def _candidates(setup: Setup, key, index):
+    """(uavs (N,), intruders (N,)) int the counts of context scenarios `index` (N,) of the
+    run with root `key` (`falsify.context`'s, neither flown nor reported) and (N,) each
+    one's acceptance draw, uniform on [0, 1)."""
+    def one(i):
+        scenario, _ = sample_encounter(jax.random.split(key)[0], setup.scenario, i)
+        u = jax.random.uniform(jax.random.fold_in(jax.random.fold_in(key, SELECTION_STREAM), i))
+        return jnp.sum(scenario.uav_active), jnp.sum(scenario.intruder_active), u
+
+    return jax.vmap(one)(index)
+
+
+def select(setup: Setup, sel: Selection, key, start: int, n: int, block: int = 256):
+    """n context scenarios chosen from start, start+1, ... in order by rejection sampling
+    (a context of counts c is taken with probability (q/p)(c) / max q/p, so the chosen ones
+    are draws of q(c)·p(rest | c)): (their indices (n,), the next index to look at, their
+    log p/q (n,)). Reproducible: each context's acceptance draw is its own."""
+    cfg = setup.scenario
+    best = float(sel.defensive) + (1 - float(sel.defensive)) * (
+        len(sel.uavs) * float(np.max(sel.uavs)) * len(sel.intruders) * float(np.max(sel.intruders)))
+    chosen, ratios = [], []
+    while len(chosen) < n:
+        index = np.arange(start, start + block)
+        uavs, intruders, u = (np.asarray(a) for a in _candidates(setup, key, jnp.asarray(index)))
+        ratio = selection_log_ratio(cfg, sel, uavs, intruders)
+        taken = np.flatnonzero(u < np.exp(ratio) / best)[: n - len(chosen)]
+        chosen += index[taken].tolist()
+        ratios += (-ratio[taken]).tolist()
+        start = int(index[taken[-1]]) + 1 if len(chosen) == n else start + block
+    return np.asarray(chosen), start, np.asarray(ratios)
+
+
+def refit_selection(cfg: ScenarioConfig, sel: Selection, uavs, intruders, elite, smoothing: float = 0.7) -> Selection:
+    """One cross-entropy step of the counts' r: the elite's weighted histograms (elite (n,)
+    ≥ 0, the weights of the samples at or below the level), smoothed with the last fit."""
+    def fit(r, values, lo):
+        r = np.asarray(r, np.float64)
+        h = np.bincount(np.asarray(values) - lo, weights=elite, minlength=len(r))[: len(r)]
+        return r if h.sum() <= 0 else smoothing * h / h.sum() + (1 - smoothing) * r
+
+    dtype = np.asarray(sel.uavs).dtype
+    return Selection(jnp.asarray(fit(sel.uavs, uavs, cfg.n_uavs[0]), dtype),
+                     jnp.asarray(fit(sel.intruders, intruders, cfg.n_intruders[0]), dtype), sel.defensive)
 
 
 def estimate(failed, log_w) -> dict:
