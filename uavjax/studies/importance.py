@@ -32,6 +32,11 @@ refit to the counts and g to the closest intruder's coordinates of the samples a
 the level, weighted by w (the CE step towards p·1[score ≤ level]), each smoothed with the
 last fit. However well they fit, `estimate`'s mean of w·failure is unbiased for
 P(failure) under the prior.
+
+The cross-entropy method of `uavjax falsify` (`falsify.method=cem`) uses `boost` for the
+geometry, and chooses its contexts by their UAV and intruder counts (`select`: rejection
+sampling of the family's scenarios in order, refit by `refit_selection`) rather than
+changing a context's count, so that every candidate stays a scenario of the family.
 """
 
 from __future__ import annotations
