@@ -71,6 +71,18 @@ def _plain(obj) -> dict:
     return out
 
 
+def encounter_settings(cfg, cls: type, key: str, what: str):
+    """The frozen `cls` of `cfg.<key>` for a job that works on the encounter family's draws
+    (`what` it does with them); a bad value, or another scenario family, exits with one line."""
+    try:
+        settings = to_static(cls, cfg[key])
+    except (ValueError, TypeError) as e:
+        fail(str(e).splitlines()[0])
+    if cfg.scenario.family != "encounter":
+        fail(f"scenario.family: {what} the encounter family's draws, got {cfg.scenario.family!r}")
+    return settings
+
+
 def to_static(cls: type, node: Any):
     """The frozen `cls` built from a composed config node (lists -> tuples, recursively)."""
     data = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)

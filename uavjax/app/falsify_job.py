@@ -495,14 +495,9 @@ def run(cfg) -> dict:
 def falsify_settings(cfg):
     """The frozen FalsifyConfig of a composed config; a bad value exits with one line."""
     from ..studies.falsify import FalsifyConfig
-    from .config import fail, to_static
+    from .config import encounter_settings, fail
 
-    try:
-        fcfg = to_static(FalsifyConfig, cfg.falsify)
-    except (ValueError, TypeError) as e:
-        fail(str(e).splitlines()[0])
-    if cfg.scenario.family != "encounter":
-        fail(f"scenario.family: falsify searches the encounter family's draws, got {cfg.scenario.family!r}")
+    fcfg = encounter_settings(cfg, FalsifyConfig, "falsify", "falsify searches")
     if fcfg.gradient == "full" and cfg.planner.name == "choice":
         fail("falsify.gradient: 'full' cannot differentiate planner=choice (its LPs are solved only where "
              "needed, in a while_loop, which has no reverse-mode derivative); use falsify.gradient=frozen")

@@ -17,15 +17,9 @@ from ..records import job_status, write_json_atomic
 def importance_settings(cfg):
     """The frozen ImportanceConfig of a composed config; a bad value exits with one line."""
     from ..studies.importance import ImportanceConfig
-    from .config import fail, to_static
+    from .config import encounter_settings
 
-    try:
-        icfg = to_static(ImportanceConfig, cfg.importance)
-    except (ValueError, TypeError) as e:
-        fail(str(e).splitlines()[0])
-    if cfg.scenario.family != "encounter":
-        fail(f"scenario.family: importance sampling needs the encounter family's draws, got {cfg.scenario.family!r}")
-    return icfg
+    return encounter_settings(cfg, ImportanceConfig, "importance", "importance sampling needs")
 
 
 def estimate_run(setup, icfg, seed: int, out_dir: Path, progress: bool = True, plot: bool = True,
