@@ -57,6 +57,24 @@ def test_monte_carlo_is_the_eval_of_the_family(tmp_path):
     np.testing.assert_array_equal(np.sort(res["failures"]["index"]), np.flatnonzero(np.asarray(nmac) > 0))
 
 
+def test_aimed_candidates_start_with_every_miss_at_zero_and_monte_carlo_stays_the_family(tmp_path):
+    """`falsify.aimed`: a chain starts at its context's draws but for the miss offsets, all 0
+    (the gradient search's chains; the cross-entropy method's start the same way); against
+    `straight`, whose UAVs fly the nominal routes the intruders are aimed at, every context
+    the cross-entropy method flies aimed is an NMAC, while Monte Carlo (the same settings)
+    flies the family's draws."""
+    fcfg = FalsifyConfig(aimed=True, aim_steps=0, starts=8, budget_s=0, rounds=1)
+    aimed, _ = start_chains(STRAIGHT, fcfg, KEY, jnp.arange(8))
+    drawn, _ = start_chains(STRAIGHT, dataclasses.replace(fcfg, aimed=False), KEY, jnp.arange(8))
+    assert np.all(np.asarray(aimed.miss) == 0) and np.all(np.asarray(drawn.miss) != 0)
+    for name in ("anchor_time", "speed", "heading", "turn_rate", "accel", "climb", "noise"):
+        np.testing.assert_array_equal(getattr(aimed, name), getattr(drawn, name), err_msg=name)
+    configs = {"cem": dataclasses.replace(fcfg, method="cem"), "monte_carlo": fcfg}
+    found = {m: search(STRAIGHT, c, m, 0, tmp_path / m)["failures"] for m, c in configs.items()}
+    assert len(found["cem"]["index"]) == 8 > len(found["monte_carlo"]["index"])
+    assert np.all(found["cem"]["draw_miss"] == 0) and np.all(found["monte_carlo"]["draw_miss"] != 0)
+
+
 def test_the_cross_entropy_method_finds_more_failures_than_monte_carlo_that_replay_and_resume(tmp_path):
     """Where a hit is rare (a 400-m miss σ against the straight planner), 5 rounds of 32:
     the cross-entropy method's failures outnumber Monte Carlo's (measured: 69 against 31;

@@ -45,8 +45,10 @@ def _method_config(fcfg, method: str):
     chain, no gradient (the cross-entropy method draws each chain from its proposal)."""
     if method == "gradient":
         return fcfg
-    # one static config for both: they run one compiled program
-    return dataclasses.replace(fcfg, method="mc", iterations=1, gradient="frozen", likelihood_weight=0.0, aim_steps=0)
+    # one static config for both: they run one compiled program (`aimed` is the chains'
+    # starts', not the program's)
+    return dataclasses.replace(fcfg, method="mc", iterations=1, gradient="frozen", likelihood_weight=0.0, aim_steps=0,
+                               aimed=fcfg.aimed and method == "cem")
 
 
 def _leaves(tree) -> list[np.ndarray]:
@@ -137,7 +139,7 @@ def search(setup, fcfg, method: str, seed: int, folder: Path, progress=None, res
         write_atomic(state_path, lambda f: np.savez(f, **state))
 
     t = time.perf_counter()
-    compiled = _compiled(setup, cfg, S)
+    compiled = _compiled(setup, dataclasses.replace(cfg, aimed=False), S)
     compile_s += time.perf_counter() - t
     while not done():
         t = time.perf_counter()
@@ -205,6 +207,8 @@ def _refit(cfg, fcfg, proposal, selection, ev):
 
     active = ev.scenario.intruder_active
     uavs, intruders = np.sum(ev.scenario.uav_active, -1), np.sum(active, -1)
+    # aimed candidates' misses are not the proposal's draws: their weights then only rank
+    # the elite, which is all a search needs (an estimate of P would need them exact)
     z, shapes, log_w = importance.scored(cfg, proposal, ev.draws, active)
     log_w = np.asarray(log_w, np.float64) - importance.selection_log_ratio(cfg, selection, uavs, intruders)
     score = np.where(ev.failed, np.minimum(ev.closest, 1.0), ev.closest)
@@ -465,6 +469,7 @@ def print_summary(s: dict, console) -> None:
     console.print(t)
     if s["ratio"] is not None:
         name = {"gradient": "the gradient search", "cem": "the cross-entropy method"}[s["method"]]
+        name += ", its candidates aimed," if s["settings"]["aimed"] else ""
         console.print(f"{name} finds {s['ratio']:.2f}x the failures per minute of Monte Carlo")
     if s["replay"]:
         console.print(f"replay: {s['replay']}")

@@ -17,7 +17,10 @@ one: no search that confirms each candidate with the planner in the loop beats M
 by more than that.
 
     python -m uavjax.bench.falsify [--budget 300] [--starts 32] [--methods gradient,cem]
-        [--iterations 3] [--aim-steps 3] [--elite 0.1] [--replan 5] [--lookahead 30]
+        [--iterations 3] [--aim-steps 3] [--elite 0.1] [--aimed] [--replan 5] [--lookahead 30]
+
+--aimed starts the searched methods' candidates with every intruder aimed at its target
+(`falsify.aimed`); Monte Carlo samples the family as it is either way.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ def main(argv=None):
     parser.add_argument("--iterations", type=int, default=3, help="evaluations per gradient chain")
     parser.add_argument("--aim-steps", type=int, default=3)
     parser.add_argument("--elite", type=float, default=0.1, help="the cross-entropy method's elite share")
+    parser.add_argument("--aimed", action="store_true", help="the searched methods' candidates start aimed (falsify.aimed)")
     parser.add_argument("--replan", type=float, default=5.0, help="s between re-plans (0: the open loop)")
     parser.add_argument("--lookahead", type=float, default=30.0, help="s")
     args = parser.parse_args(argv)
@@ -52,10 +56,10 @@ def main(argv=None):
     setup = Setup(planner=PlannerConfig(name="choice", replan=args.replan, lookahead=args.lookahead),
                   tracking=TrackerConfig(model="imm"))
     fcfg = FalsifyConfig(starts=args.starts, iterations=args.iterations, aim_steps=args.aim_steps, elite=args.elite,
-                         budget_s=args.budget)
+                         budget_s=args.budget, aimed=args.aimed)
     print(f"backend={jax.default_backend()} planner=choice replan={args.replan:g} lookahead={args.lookahead:g} "
           f"budget_s={args.budget:g} starts={args.starts} iterations={args.iterations} aim_steps={args.aim_steps} "
-          f"elite={args.elite}")
+          f"elite={args.elite} aimed={int(args.aimed)}")
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for method in methods + ["monte_carlo"]:
@@ -74,7 +78,7 @@ def main(argv=None):
     print(f"ratio={ratio[best]:.3f} best={best} " + " ".join(f"{m}_ratio={r:.3f}" for m, r in ratio.items()) + " "
           + " ".join(f"{m}_failures={r['failures']}" for m, r in out.items())
           + f" mc_failures={mc['failures']} budget_s={args.budget:g} per_eval={out[best]['per_eval']:.4f} "
-          f"mc_per_eval={mc['per_eval']:.4f} ceiling={ceiling:.2f}")
+          f"mc_per_eval={mc['per_eval']:.4f} ceiling={ceiling:.2f} aimed={int(args.aimed)}")
 
 
 if __name__ == "__main__":

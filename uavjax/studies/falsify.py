@@ -34,6 +34,7 @@ its failures are distinct and replay as the others do.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -79,10 +80,13 @@ class FalsifyConfig:
     unavoidable), within `explain_time_limit` s each. method: "gradient" (the search
     above), "cem" (the cross-entropy method, module doc: elite its elite's share, smoothing
     how far a round moves its proposal and selection, defensive the family's share of each) or "mc" (Monte
-    Carlo alone).
+    Carlo alone). aimed: the gradient search's and the cross-entropy method's candidates start
+    with every intruder's miss offset at 0, the mode of its density: each aimed at its target
+    UAV's nominal position at its anchor time, its other draws as drawn (Monte Carlo's never).
     """
 
     method: str = "gradient"
+    aimed: bool = False
     elite: float = 0.1
     smoothing: float = 0.7
     defensive: float = 0.1
@@ -402,6 +406,8 @@ def start_chains(setup: Setup, fcfg: FalsifyConfig, key, index, draws: IntruderD
     def one(i, given):
         base, own, noise = context(setup, key, i)
         z = to_search(cfg, own if given is None else given, noise)
+        if fcfg.aimed:
+            z = dataclasses.replace(z, miss=jnp.zeros_like(z.miss))
         if fcfg.aim_steps:
             line = straight(cfg, base).states
             f = jax.value_and_grad(lambda zz: objective(setup, fcfg, key, i, zz, line), has_aux=True)
