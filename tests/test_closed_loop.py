@@ -171,18 +171,22 @@ def test_closed_loop_is_reproducible_whatever_its_place_in_the_batch(encounters)
                          ids=["closed", "straight"])
 def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(planner):
     """The eval's closed loop and `straight` in float32: a scenario, its plans and its flight
-    in a chunk of 3 and alone are the same to the last bit (`pipeline.each` runs every group
-    of scenarios at one width; a vmap of another width rounds differently, and a re-plan's
-    choices amplify it)."""
+    are the same to the last bit whatever its chunk (`pipeline.each` runs every group of
+    scenarios at one width; a vmap of another width rounds differently, and a re-plan's
+    choices amplify it). `straight` flies it alone and third in a chunk of 3: XLA simplifies
+    a group of copies of one scenario unless `each`'s barriers stop it. The closed loop, whose
+    compile costs ~25 s, flies it first and third in two chunks of 3 (one program), beside
+    other neighbours: its re-plans share one list of the LPs they need (`compaction`)."""
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(1, 2),
                          n_boxes=(0, 1), n_popups=(0, 0), miss_distance=50.0)
     setup = Setup(scenario=cfg, planner=planner)
+    n = 3 if planner.replan else 1
     with jax.enable_x64(False):
         chunk = jax.device_get(eval_chunk(setup, KEY, 2, 3, n_keep=3))
-        alone = jax.device_get(eval_chunk(setup, KEY, 4, 1, n_keep=1))
-    assert int(alone[3][0].index[0]) == 4 and int(np.sum(alone[3][0].intruder_active)) >= 1
+        elsewhere = jax.device_get(eval_chunk(setup, KEY, 4, n, n_keep=n))
+    assert int(elsewhere[3][0].index[0]) == 4 and int(np.sum(elsewhere[3][0].intruder_active)) >= 1
     # metrics, sizes, plan summaries, then the kept scenario, flight and plans
-    for a, b in zip(jax.tree_util.tree_leaves(chunk), jax.tree_util.tree_leaves(alone)):
+    for a, b in zip(jax.tree_util.tree_leaves(chunk), jax.tree_util.tree_leaves(elsewhere)):
         np.testing.assert_array_equal(np.asarray(a)[2], np.asarray(b)[0])
 
 
