@@ -167,9 +167,9 @@ def test_closed_loop_is_reproducible_whatever_its_place_in_the_batch(encounters)
         np.testing.assert_allclose(np.asarray(a)[order], np.asarray(b), rtol=1e-5, atol=1e-4)
 
 
-@pytest.mark.parametrize("planner", [PlannerConfig(name="choice", replan=5.0), PlannerConfig(name="straight")],
-                         ids=["closed", "straight"])
-def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(planner):
+@pytest.mark.parametrize("planner, n", [(PlannerConfig(name="choice", replan=5.0), 3),
+                                        (PlannerConfig(name="straight"), 1)], ids=["closed", "straight"])
+def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(planner, n):
     """The eval's closed loop and `straight` in float32: a scenario, its plans and its flight
     are the same to the last bit whatever its chunk (`pipeline.each` runs every group of
     scenarios at one width; a vmap of another width rounds differently, and a re-plan's
@@ -180,7 +180,6 @@ def test_a_scenario_is_sampled_and_flown_the_same_bit_for_bit_in_any_chunk(plann
     cfg = ScenarioConfig(dim=2, horizon=40, airspace=(1200.0, 1200.0), n_uavs=(2, 2), n_intruders=(1, 2),
                          n_boxes=(0, 1), n_popups=(0, 0), miss_distance=50.0)
     setup = Setup(scenario=cfg, planner=planner)
-    n = 3 if planner.replan else 1
     with jax.enable_x64(False):
         chunk = jax.device_get(eval_chunk(setup, KEY, 2, 3, n_keep=3))
         elsewhere = jax.device_get(eval_chunk(setup, KEY, 4, n, n_keep=n))
